@@ -1,0 +1,60 @@
+# libnglo_rt: the plain C++17 core (no Python), shared, with a C API and a CMake package config.
+include(GNUInstallDirs)
+include(CMakePackageConfigHelpers)
+
+# nanoflann from the system package manager (Debian: libnanoflann-dev). The code uses the 1.4 API
+# (bookworm's package); 1.5 renamed the search-parameter types, so newer versions are refused here.
+find_package(nanoflann 1.4 CONFIG QUIET)
+if(NOT nanoflann_FOUND)
+  message(FATAL_ERROR
+    "nanoflann 1.4.x not found. Install it from the system package manager, e.g. on Debian "
+    "bookworm: apt-get install libnanoflann-dev (or point nanoflann_DIR at its CMake config).")
+endif()
+if(nanoflann_VERSION VERSION_GREATER_EQUAL 1.5)
+  message(FATAL_ERROR
+    "nanoflann ${nanoflann_VERSION} found at ${nanoflann_DIR}, but nglo_rt needs the 1.4 API "
+    "(Debian bookworm's libnanoflann-dev 1.4.3).")
+endif()
+find_package(Threads REQUIRED)
+
+configure_file(include/nglo_rt/version.hpp.in
+               ${CMAKE_CURRENT_BINARY_DIR}/generated/nglo_rt/version.hpp @ONLY)
+
+add_library(nglo_rt SHARED
+  src/c_api.cpp
+  src/knn.cpp
+)
+add_library(nglo_rt::nglo_rt ALIAS nglo_rt)
+target_include_directories(nglo_rt
+  PUBLIC
+    $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
+    $<BUILD_INTERFACE:${CMAKE_CURRENT_BINARY_DIR}/generated>
+    $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>
+  PRIVATE src)
+target_link_libraries(nglo_rt PRIVATE nanoflann::nanoflann Threads::Threads)
+target_compile_definitions(nglo_rt PRIVATE NGLO_RT_BUILDING)
+set_target_properties(nglo_rt PROPERTIES
+  CXX_VISIBILITY_PRESET hidden
+  VISIBILITY_INLINES_HIDDEN ON
+  POSITION_INDEPENDENT_CODE ON)
+if(CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
+  target_compile_options(nglo_rt PRIVATE -Wall -Wextra)
+endif()
+
+# Installed layout (inside the wheel: site-packages/nglo_rt/): lib/, include/, lib/cmake/nglo_rt/.
+set(NGLO_RT_CMAKE_DIR ${CMAKE_INSTALL_LIBDIR}/cmake/nglo_rt)
+install(TARGETS nglo_rt EXPORT nglo_rtTargets
+  LIBRARY DESTINATION ${CMAKE_INSTALL_LIBDIR}
+  ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR}
+  RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
+install(FILES include/nglo_rt/nglo_rt.h include/nglo_rt/export.h include/nglo_rt/knn.hpp
+              ${CMAKE_CURRENT_BINARY_DIR}/generated/nglo_rt/version.hpp
+        DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/nglo_rt)
+install(EXPORT nglo_rtTargets NAMESPACE nglo_rt:: DESTINATION ${NGLO_RT_CMAKE_DIR})
+configure_package_config_file(cmake/nglo_rtConfig.cmake.in
+  ${CMAKE_CURRENT_BINARY_DIR}/nglo_rtConfig.cmake INSTALL_DESTINATION ${NGLO_RT_CMAKE_DIR})
+write_basic_package_version_file(${CMAKE_CURRENT_BINARY_DIR}/nglo_rtConfigVersion.cmake
+  COMPATIBILITY SameMinorVersion)
+install(FILES ${CMAKE_CURRENT_BINARY_DIR}/nglo_rtConfig.cmake
+              ${CMAKE_CURRENT_BINARY_DIR}/nglo_rtConfigVersion.cmake
+        DESTINATION ${NGLO_RT_CMAKE_DIR})

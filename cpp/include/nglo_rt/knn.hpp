@@ -1,0 +1,42 @@
+// k-nearest-neighbour search over a fixed 3-D point set (C++ API of libnglo_rt).
+#pragma once
+
+#include <cstddef>
+#include <cstdint>
+#include <memory>
+
+#include "nglo_rt/export.h"
+
+namespace nglo {
+
+// Number of worker threads to use: `requested` if positive, else the hardware concurrency.
+NGLO_API int resolve_threads(int requested);
+
+// A kd-tree over a copy of `points` (n x 3, row-major, float64).
+//
+// Results are exact and deterministic: neighbours are ordered by (distance, index), except that
+// in a self query (`query_self`) each point is listed first in its own row, even when other
+// points coincide with it. Distances are Euclidean. Throws std::invalid_argument on bad input.
+class NGLO_API KnnIndex {
+ public:
+  KnnIndex(const double* points, std::size_t n);
+  ~KnnIndex();
+  KnnIndex(const KnnIndex&) = delete;
+  KnnIndex& operator=(const KnnIndex&) = delete;
+
+  std::size_t size() const;
+
+  // For each of the m query points (m x 3, float64), the k nearest indexed points.
+  // `indices` and `distances` are m x k, row-major, ascending by distance.
+  void query(const double* queries, std::size_t m, std::size_t k, int num_threads,
+             std::int64_t* indices, float* distances) const;
+
+  // Same with the indexed points themselves as queries (m = size()); row i starts with i.
+  void query_self(std::size_t k, int num_threads, std::int64_t* indices, float* distances) const;
+
+ private:
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
+
+}  // namespace nglo

@@ -1,0 +1,97 @@
+// C ABI over the C++ core: every entry point catches everything and maps it to a status code.
+#include "nglo_rt/nglo_rt.h"
+
+#include <new>
+#include <stdexcept>
+#include <string>
+
+#include "nglo_rt/knn.hpp"
+#include "nglo_rt/version.hpp"
+
+struct nglo_knn_index {
+  nglo::KnnIndex impl;
+  nglo_knn_index(const double* p, size_t n) : impl(p, n) {}
+};
+
+namespace {
+
+thread_local std::string g_last_error;
+
+nglo_status fail(nglo_status s, const char* msg) {
+  try {
+    g_last_error = msg;
+  } catch (...) {
+    // Out of memory while storing the message: keep the status.
+  }
+  return s;
+}
+
+template <class F>
+nglo_status guarded(F&& f) {
+  try {
+    g_last_error.clear();
+    f();
+    return NGLO_OK;
+  } catch (const std::invalid_argument& e) {
+    return fail(NGLO_INVALID_ARGUMENT, e.what());
+  } catch (const std::bad_alloc&) {
+    return fail(NGLO_OUT_OF_MEMORY, "out of memory");
+  } catch (const std::exception& e) {
+    return fail(NGLO_INTERNAL_ERROR, e.what());
+  } catch (...) {
+    return fail(NGLO_INTERNAL_ERROR, "unknown internal error");
+  }
+}
+
+void require(bool ok, const char* msg) {
+  if (!ok) throw std::invalid_argument(msg);
+}
+
+}  // namespace
+
+extern "C" {
+
+const char* nglo_version(void) { return NGLO_RT_VERSION; }
+
+const char* nglo_last_error(void) { return g_last_error.c_str(); }
+
+nglo_status nglo_knn_index_create(const double* points, size_t n, nglo_knn_index** out) {
+  if (out != nullptr) *out = nullptr;
+  return guarded([&] {
+    require(out != nullptr, "out is a null pointer");
+    *out = new nglo_knn_index(points, n);
+  });
+}
+
+void nglo_knn_index_destroy(nglo_knn_index* index) { delete index; }
+
+nglo_status nglo_knn_index_query(const nglo_knn_index* index, const double* queries, size_t m,
+                                 size_t k, int num_threads, int64_t* indices, float* distances) {
+  return guarded([&] {
+    require(index != nullptr, "index is a null pointer");
+    index->impl.query(queries, m, k, num_threads, indices, distances);
+  });
+}
+
+nglo_status nglo_knn_index_query_self(const nglo_knn_index* index, size_t k, int num_threads,
+                                      int64_t* indices, float* distances) {
+  return guarded([&] {
+    require(index != nullptr, "index is a null pointer");
+    index->impl.query_self(k, num_threads, indices, distances);
+  });
+}
+
+nglo_status nglo_knn(const double* points, size_t n, const double* queries, size_t m, size_t k,
+                     int num_threads, int64_t* indices, float* distances) {
+  return guarded([&] {
+    nglo::KnnIndex index(points, n);
+    if (queries == nullptr) {
+      require(m == n || m == 0, "with queries == NULL, m must equal n");
+      index.query_self(k, num_threads, indices, distances);
+    } else {
+      index.query(queries, m, k, num_threads, indices, distances);
+    }
+  });
+}
+
+}  // extern "C"

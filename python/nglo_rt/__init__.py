@@ -1,0 +1,14 @@
+"""nglo_rt: fast CPU oriented point-cloud normals (NGLO).
+
+Public API: :func:`knn`. The compiled core is also a C/C++ shared library; run
+``python -m nglo_rt --cmake-dir`` for the directory to give CMake's ``find_package(nglo_rt)``.
+"""
+
+from __future__ import annotations
+
+from . import _core
+from .knn import knn
+
+__version__: str = _core.__version__
+
+__all__ = ["__version__", "knn"]

@@ -1,0 +1,16 @@
+import numpy as np
+import numpy.typing as npt
+
+__version__: str
+
+def resolve_threads(requested: int) -> int: ...
+
+class KnnIndex:
+    def __init__(self, points: npt.NDArray[np.float64]) -> None: ...
+    def __len__(self) -> int: ...
+    def query(
+        self, queries: npt.NDArray[np.float64], k: int, num_threads: int
+    ) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float32]]: ...
+    def query_self(
+        self, k: int, num_threads: int
+    ) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float32]]: ...

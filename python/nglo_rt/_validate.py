@@ -1,0 +1,62 @@
+"""Input validation shared by the public functions: clear errors before anything reaches C++."""
+
+from __future__ import annotations
+
+import operator
+from typing import Any
+
+import numpy as np
+
+
+def as_points(array: Any, name: str = "points") -> np.ndarray:
+    """Return ``array`` as a C-contiguous float64 ``(N, 3)`` array with N >= 1, all finite.
+
+    Raises ``ValueError`` naming what was wrong (shape, dtype, emptiness, non-finite values).
+    """
+    try:
+        a = np.asarray(array)
+    except (ValueError, TypeError) as exc:  # ragged nested sequences and the like
+        raise ValueError(f"{name} must be an (N, 3) array of real numbers: {exc}") from None
+    if a.dtype.kind not in "iuf":
+        raise ValueError(
+            f"{name} must hold real numbers (integer or floating dtype), got dtype {a.dtype}"
+        )
+    if a.ndim != 2 or a.shape[1] != 3:
+        raise ValueError(f"{name} must have shape (N, 3), got shape {a.shape}")
+    if a.shape[0] == 0:
+        raise ValueError(f"{name} is empty: shape {a.shape}; at least one point is needed")
+    a = np.ascontiguousarray(a, dtype=np.float64)
+    finite = np.isfinite(a).all(axis=1)
+    if not finite.all():
+        bad = np.flatnonzero(~finite)
+        raise ValueError(
+            f"{name} contains non-finite values (NaN or inf) in {bad.size} row(s), "
+            f"first at row {bad[0]}"
+        )
+    return a
+
+
+def as_count(value: Any, name: str, *, low: int, high: int | None = None) -> int:
+    """Return ``value`` as a Python int in ``[low, high]`` or raise a named error."""
+    if isinstance(value, (bool, np.bool_)):
+        raise TypeError(f"{name} must be an integer, got {value!r}")
+    try:
+        v = operator.index(value)
+    except TypeError:
+        raise TypeError(f"{name} must be an integer, got {type(value).__name__}") from None
+    if v < low or (high is not None and v > high):
+        bounds = f"[{low}, {high}]" if high is not None else f">= {low}"
+        raise ValueError(f"{name} must be {bounds}, got {v}")
+    return v
+
+
+def resolve_threads(num_threads: int | None) -> int:
+    """``None`` means every CPU this process may use; otherwise a positive int."""
+    if num_threads is None:
+        import os
+
+        try:
+            return max(1, len(os.sched_getaffinity(0)))
+        except AttributeError:  # not on Linux
+            return max(1, os.cpu_count() or 1)
+    return as_count(num_threads, "num_threads", low=1)
