@@ -39,9 +39,11 @@ struct PointArray {
 using Tree = nanoflann::KDTreeSingleIndexAdaptor<nanoflann::L2_Simple_Adaptor<double, PointArray>,
                                                  PointArray, 3, std::size_t>;
 
-// Keeps the k best candidates in a max-heap ordered by (squared distance, key), where key is the
-// point index, or -1 for the query point itself in a self query so that it always comes first.
-// worstDist() is bumped one ulp above the current k-th distance so that nanoflann still offers
+// Collects the k best candidates ordered by (squared distance, key), where key is the point index,
+// or -1 for the query point itself in a self query so that it always comes first. Candidates go
+// into an unsorted buffer of up to 2k entries that is cut back to the best k with nth_element when
+// full: O(1) amortised per candidate, which matters for large k (a heap costs O(log k) each).
+// worstDist() is one ulp above the current k-th distance so that nanoflann still offers
 // candidates tied with it; addPoint() then decides ties by key, independent of traversal order.
 class OrderedKnnResult {
  public:
@@ -51,48 +53,100 @@ class OrderedKnnResult {
     bool operator<(const Entry& o) const { return d2 < o.d2 || (d2 == o.d2 && key < o.key); }
   };
 
-  OrderedKnnResult(std::vector<Entry>& heap, std::size_t k, std::int64_t self)
-      : heap_(heap), k_(k), self_(self) {
-    heap_.clear();
+  OrderedKnnResult(std::vector<Entry>& buffer, std::size_t k, std::int64_t self)
+      : buf_(buffer), k_(k), self_(self) {
+    buf_.clear();
   }
 
-  std::size_t size() const { return heap_.size(); }
-  bool full() const { return heap_.size() == k_; }
+  bool full() const { return buf_.size() >= k_; }
 
-  double worstDist() const {
-    if (!full()) return std::numeric_limits<double>::infinity();
-    return std::nextafter(heap_.front().d2, std::numeric_limits<double>::infinity());
-  }
+  double worstDist() const { return bound_; }
 
   bool addPoint(double d2, std::size_t index) {
     const auto i = static_cast<std::int64_t>(index);
     const Entry e{d2, i == self_ ? -1 : i};
-    if (!full()) {
-      heap_.push_back(e);
-      std::push_heap(heap_.begin(), heap_.end());
-    } else if (e < heap_.front()) {
-      std::pop_heap(heap_.begin(), heap_.end());
-      heap_.back() = e;
-      std::push_heap(heap_.begin(), heap_.end());
-    }
+    if (have_kth_ && !(e < kth_)) return true;
+    buf_.push_back(e);
+    if (buf_.size() == 2 * k_ || (!have_kth_ && buf_.size() == k_)) cut();
     return true;  // never stop the search early
   }
 
-  // Writes the neighbours ascending; empties the heap.
+  // Writes the best k ascending (row of k indices and distances); empties the buffer.
   void write(std::int64_t* indices, float* distances) {
-    std::sort_heap(heap_.begin(), heap_.end());
-    for (std::size_t j = 0; j < heap_.size(); ++j) {
-      indices[j] = heap_[j].key < 0 ? self_ : heap_[j].key;
-      distances[j] = static_cast<float>(std::sqrt(heap_[j].d2));
+    if (buf_.size() > k_) cut();
+    std::sort(buf_.begin(), buf_.end());
+    for (std::size_t j = 0; j < buf_.size(); ++j) {
+      indices[j] = buf_[j].key < 0 ? self_ : buf_[j].key;
+      distances[j] = static_cast<float>(std::sqrt(buf_[j].d2));
     }
-    heap_.clear();
+    buf_.clear();
   }
 
  private:
-  std::vector<Entry>& heap_;
+  void cut() {
+    std::nth_element(buf_.begin(), buf_.begin() + (k_ - 1), buf_.end());
+    buf_.resize(k_);
+    kth_ = buf_[k_ - 1];
+    have_kth_ = true;
+    bound_ = std::nextafter(kth_.d2, std::numeric_limits<double>::infinity());
+  }
+
+  std::vector<Entry>& buf_;
   std::size_t k_;
   std::int64_t self_;
+  Entry kth_{0.0, 0};
+  bool have_kth_ = false;
+  double bound_ = std::numeric_limits<double>::infinity();
 };
+
+// The same contract for small k, kept as a sorted array with insertion: cheaper than the buffer
+// when k is a few dozen (most candidates are rejected by one comparison with the last entry).
+class SortedKnnResult {
+ public:
+  using Entry = OrderedKnnResult::Entry;
+
+  SortedKnnResult(std::vector<Entry>& buffer, std::size_t k, std::int64_t self)
+      : buf_(buffer), k_(k), self_(self) {
+    buf_.clear();
+  }
+
+  bool full() const { return buf_.size() >= k_; }
+
+  double worstDist() const { return bound_; }
+
+  bool addPoint(double d2, std::size_t index) {
+    const auto i = static_cast<std::int64_t>(index);
+    const Entry e{d2, i == self_ ? -1 : i};
+    if (buf_.size() == k_) {
+      if (!(e < buf_.back())) return true;
+      buf_.pop_back();
+    }
+    std::size_t j = buf_.size();
+    buf_.push_back(e);
+    for (; j > 0 && e < buf_[j - 1]; --j) buf_[j] = buf_[j - 1];
+    buf_[j] = e;
+    if (buf_.size() == k_)
+      bound_ = std::nextafter(buf_.back().d2, std::numeric_limits<double>::infinity());
+    return true;
+  }
+
+  void write(std::int64_t* indices, float* distances) {
+    for (std::size_t j = 0; j < buf_.size(); ++j) {
+      indices[j] = buf_[j].key < 0 ? self_ : buf_[j].key;
+      distances[j] = static_cast<float>(std::sqrt(buf_[j].d2));
+    }
+    buf_.clear();
+  }
+
+ private:
+  std::vector<Entry>& buf_;
+  std::size_t k_;
+  std::int64_t self_;
+  double bound_ = std::numeric_limits<double>::infinity();
+};
+
+// Below this k the sorted array wins; above it the cut-back buffer does (measured, 100k points).
+constexpr std::size_t kSortedResultMaxK = 48;
 
 void require_finite(const double* xyz, std::size_t count, const char* what) {
   for (std::size_t i = 0; i < count; ++i) {
@@ -130,17 +184,28 @@ struct KnnIndex::Impl {
            QueryAt&& query_at, bool self_query, std::int64_t* indices, float* distances) const {
     detail::parallel_for(m, kQueryBlock, resolve_threads(num_threads), [&](std::size_t b,
                                                                             std::size_t e) {
-      std::vector<OrderedKnnResult::Entry> heap;
-      heap.reserve(k);
+      std::vector<OrderedKnnResult::Entry> buffer;
+      buffer.reserve(2 * k);
       double p[3];
       for (std::size_t s = b; s < e; ++s) {
         const std::size_t qi = order ? order[s] : s;
         query_at(qi, p);
-        OrderedKnnResult result(heap, k, self_query ? static_cast<std::int64_t>(qi) : -2);
-        tree.findNeighbors(result, p, nanoflann::SearchParams());
-        result.write(indices + qi * k, distances + qi * k);
+        const std::int64_t self = self_query ? static_cast<std::int64_t>(qi) : -2;
+        if (k <= kSortedResultMaxK) {
+          search<SortedKnnResult>(buffer, k, self, p, indices + qi * k, distances + qi * k);
+        } else {
+          search<OrderedKnnResult>(buffer, k, self, p, indices + qi * k, distances + qi * k);
+        }
       }
     });
+  }
+
+  template <class Result>
+  void search(std::vector<OrderedKnnResult::Entry>& buffer, std::size_t k, std::int64_t self,
+              const double* p, std::int64_t* indices, float* distances) const {
+    Result result(buffer, k, self);
+    tree.findNeighbors(result, p, nanoflann::SearchParams());
+    result.write(indices, distances);
   }
 };
 

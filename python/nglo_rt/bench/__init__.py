@@ -1,0 +1,1 @@
+"""Benchmarks and the evaluation protocol (datasets, metrics, peers, reports)."""

@@ -1,0 +1,219 @@
+"""nglo_rt.knn against brute force, on random and adversarial inputs, and its input validation."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import nglo_rt
+
+
+def brute_force(points: np.ndarray, queries: np.ndarray, k: int):
+    """Exact kNN in float64, ordered by (distance, index)."""
+    d2 = ((queries[:, None, :] - points[None, :, :]) ** 2).sum(-1)
+    order = np.lexsort((np.broadcast_to(np.arange(len(points)), d2.shape), d2), axis=-1)
+    idx = order[:, :k]
+    return idx, np.sqrt(np.take_along_axis(d2, idx, axis=1))
+
+
+def assert_matches_brute_force(points, queries, k, indices, distances, *, rtol=1e-6):
+    """Distances match; indices match wherever the k-th distance is not tied within tolerance."""
+    p = np.asarray(points, dtype=np.float64)
+    q = p if queries is None else np.asarray(queries, dtype=np.float64)
+    ref_idx, ref_d = brute_force(p, q, k)
+    scale = max(1.0, float(np.abs(p - p.mean(0)).max()))
+    np.testing.assert_allclose(distances, ref_d, rtol=rtol, atol=1e-6 * scale)
+    # The distances the returned indices really have must be the reference distances.
+    own = np.linalg.norm(q[:, None, :] - p[indices], axis=-1)
+    np.testing.assert_allclose(own, ref_d, rtol=rtol, atol=1e-6 * scale)
+    assert indices.dtype == np.int64 and distances.dtype == np.float32
+    assert indices.shape == distances.shape == (len(q), k)
+    assert np.all(np.diff(distances, axis=1) >= 0)
+    # Each row holds k distinct points.
+    assert all(len(set(r)) == k for r in indices.tolist())
+
+
+@pytest.mark.parametrize("n,k", [(1, 1), (2, 2), (50, 1), (200, 8), (500, 64), (300, 300)])
+def test_random_self_query(n, k):
+    pts = np.random.default_rng(n + k).normal(size=(n, 3))
+    idx, dist = nglo_rt.knn(pts, k)
+    assert_matches_brute_force(pts, None, k, idx, dist)
+    np.testing.assert_array_equal(idx, brute_force(pts, pts, k)[0])  # no ties in random data
+    np.testing.assert_array_equal(idx[:, 0], np.arange(n))
+
+
+@pytest.mark.parametrize("threads", [1, 2, 3])
+def test_separate_queries_and_threads(threads):
+    rng = np.random.default_rng(7)
+    pts, qs = rng.random((400, 3)), rng.random((1000, 3)) * 1.4 - 0.2  # some queries outside
+    idx, dist = nglo_rt.knn(pts, 10, queries=qs, num_threads=threads)
+    assert_matches_brute_force(pts, qs, 10, idx, dist)
+    np.testing.assert_array_equal(idx, brute_force(pts, qs, 10)[0])
+
+
+def test_results_do_not_depend_on_thread_count():
+    pts = np.random.default_rng(1).random((3000, 3))
+    ref = nglo_rt.knn(pts, 20, num_threads=1)
+    for t in (2, 4, 7):
+        got = nglo_rt.knn(pts, 20, num_threads=t)
+        np.testing.assert_array_equal(got[0], ref[0])
+        np.testing.assert_array_equal(got[1], ref[1])
+
+
+def test_exact_ties_are_ordered_by_index():
+    # A lattice: many neighbours at exactly equal distances.
+    g = np.arange(6, dtype=np.float64)
+    pts = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    pts = pts[np.random.default_rng(3).permutation(len(pts))]
+    for k in (7, 19, 27, 100):
+        idx, dist = nglo_rt.knn(pts, k)
+        assert_matches_brute_force(pts, None, k, idx, dist)
+        ref = brute_force(pts, pts, k)[0]
+        # Self first, then (distance, index) order: equal to brute force except where the query
+        # itself would not be first by index among zero-distance points (there are none here).
+        np.testing.assert_array_equal(idx, ref)
+
+
+def test_duplicate_points_self_first_then_by_index():
+    base = np.random.default_rng(4).random((30, 3))
+    pts = np.concatenate([base, base, base])  # every point three times
+    idx, dist = nglo_rt.knn(pts, 3)
+    n = len(base)
+    np.testing.assert_array_equal(idx[:, 0], np.arange(3 * n))
+    np.testing.assert_array_equal(dist, 0.0)
+    for i in range(3 * n):
+        copies = sorted({i % n, i % n + n, i % n + 2 * n} - {i})
+        assert idx[i, 1:].tolist() == copies
+
+
+def test_all_points_identical():
+    pts = np.ones((10, 3))
+    idx, dist = nglo_rt.knn(pts, 10)
+    for i in range(10):
+        assert idx[i].tolist() == [i] + [j for j in range(10) if j != i]
+    np.testing.assert_array_equal(dist, 0.0)
+
+
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda t: np.stack([t, 2 * t, -t], 1),  # collinear
+        lambda t: np.stack([np.cos(7 * t), np.sin(3 * t), np.zeros_like(t)], 1),  # coplanar
+    ],
+    ids=["collinear", "coplanar"],
+)
+def test_degenerate_layouts(make):
+    t = np.random.default_rng(5).random(400)
+    pts = make(t)
+    idx, dist = nglo_rt.knn(pts, 12)
+    assert_matches_brute_force(pts, None, 12, idx, dist)
+
+
+def test_k_equals_n_returns_every_point():
+    pts = np.random.default_rng(6).random((64, 3))
+    idx, _ = nglo_rt.knn(pts, 64)
+    np.testing.assert_array_equal(np.sort(idx, axis=1), np.tile(np.arange(64), (64, 1)))
+
+
+def test_single_point():
+    idx, dist = nglo_rt.knn([[1.0, 2.0, 3.0]], 1)
+    assert idx.tolist() == [[0]] and dist.tolist() == [[0.0]]
+    idx, dist = nglo_rt.knn([[1.0, 2.0, 3.0]], 1, queries=[[1.0, 2.0, 5.0]])
+    assert idx.tolist() == [[0]] and dist.tolist() == [[2.0]]
+
+
+def test_large_offsets_keep_float64_precision():
+    rng = np.random.default_rng(8)
+    local = rng.random((2000, 3))  # a 1 m cloud...
+    pts = local + np.array([4.5e6, 5.2e6, 1.0e6])  # ...georeferenced
+    idx, dist = nglo_rt.knn(pts, 16)
+    ref_idx, ref_d = brute_force(local, local, 16)
+    np.testing.assert_array_equal(idx, ref_idx)
+    np.testing.assert_allclose(dist, ref_d, rtol=1e-5, atol=1e-7)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64, np.int32, np.int64, np.uint8])
+def test_real_dtypes_accepted(dtype):
+    pts = (np.random.default_rng(9).random((100, 3)) * 50).astype(dtype)
+    idx, dist = nglo_rt.knn(pts, 5)
+    assert_matches_brute_force(pts, None, 5, idx, dist)
+
+
+def test_non_contiguous_and_list_inputs():
+    big = np.random.default_rng(10).random((200, 6))
+    view = big[::2, ::2]  # strided, not contiguous
+    idx, dist = nglo_rt.knn(view, 4)
+    assert_matches_brute_force(view, None, 4, idx, dist)
+    idx2, _ = nglo_rt.knn(view.tolist(), 4)
+    np.testing.assert_array_equal(idx, idx2)
+
+
+def test_integer_like_k_and_queries_outside_cloud():
+    pts = np.random.default_rng(11).random((50, 3))
+    idx, dist = nglo_rt.knn(pts, np.int64(3), queries=np.full((2, 3), 1e3))
+    assert_matches_brute_force(pts, np.full((2, 3), 1e3), 3, idx, dist)
+
+
+# --- validation ----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "bad,match",
+    [
+        (np.zeros((5, 2)), r"shape \(N, 3\), got shape \(5, 2\)"),
+        (np.zeros(9), r"shape \(N, 3\), got shape \(9,\)"),
+        (np.zeros((2, 3, 1)), r"shape \(N, 3\), got shape \(2, 3, 1\)"),
+        (np.zeros((0, 3)), r"empty"),
+        (np.zeros((4, 3), dtype=complex), r"real numbers.*complex128"),
+        (np.zeros((4, 3), dtype=bool), r"real numbers.*bool"),
+        (np.array([["a", "b", "c"]]), r"real numbers"),
+        ([[1.0, 2.0, 3.0], [1.0, 2.0]], r"\(N, 3\) array"),
+    ],
+)
+def test_bad_points(bad, match):
+    with pytest.raises(ValueError, match=match):
+        nglo_rt.knn(bad, 1)
+
+
+@pytest.mark.parametrize("value", [np.nan, np.inf, -np.inf])
+def test_non_finite_points_and_queries(value):
+    pts = np.zeros((5, 3))
+    pts[3, 1] = value
+    with pytest.raises(ValueError, match=r"points contains non-finite.*row 3"):
+        nglo_rt.knn(pts, 1)
+    with pytest.raises(ValueError, match=r"queries contains non-finite.*row 3"):
+        nglo_rt.knn(np.zeros((5, 3)), 1, queries=pts)
+
+
+@pytest.mark.parametrize("k", [0, -1, 6])
+def test_k_out_of_range(k):
+    with pytest.raises(ValueError, match=r"k must be \[1, 5\]"):
+        nglo_rt.knn(np.random.default_rng(0).random((5, 3)), k)
+
+
+@pytest.mark.parametrize("k", [2.0, "3", True, None])
+def test_k_not_an_integer(k):
+    with pytest.raises(TypeError, match="k must be an integer"):
+        nglo_rt.knn(np.zeros((5, 3)), k)
+
+
+@pytest.mark.parametrize("threads,exc", [(0, ValueError), (-2, ValueError), (1.5, TypeError)])
+def test_bad_num_threads(threads, exc):
+    with pytest.raises(exc, match="num_threads"):
+        nglo_rt.knn(np.zeros((5, 3)), 1, num_threads=threads)
+
+
+def test_bad_queries_shape():
+    with pytest.raises(ValueError, match=r"queries must have shape \(N, 3\)"):
+        nglo_rt.knn(np.zeros((5, 3)), 1, queries=np.zeros((4, 4)))
+
+
+def test_core_rejects_bad_input_without_crashing():
+    # The compiled layer validates too: misuse raises instead of crashing the interpreter.
+    index = nglo_rt._core.KnnIndex(np.zeros((3, 3)))
+    with pytest.raises(ValueError, match="k must be in"):
+        index.query_self(4, 1)
+    with pytest.raises(ValueError, match="non-finite"):
+        nglo_rt._core.KnnIndex(np.array([[0.0, np.nan, 0.0]]))
+    with pytest.raises(ValueError, match="empty"):
+        nglo_rt._core.KnnIndex(np.zeros((0, 3)))
