@@ -23,6 +23,7 @@ configure_file(include/nglo_rt/version.hpp.in
 add_library(nglo_rt SHARED
   src/c_api.cpp
   src/knn.cpp
+  src/pca.cpp
 )
 add_library(nglo_rt::nglo_rt ALIAS nglo_rt)
 target_include_directories(nglo_rt
@@ -47,7 +48,7 @@ install(TARGETS nglo_rt EXPORT nglo_rtTargets
   LIBRARY DESTINATION ${CMAKE_INSTALL_LIBDIR}
   ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR}
   RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
-install(FILES include/nglo_rt/nglo_rt.h include/nglo_rt/export.h include/nglo_rt/knn.hpp
+install(FILES include/nglo_rt/nglo_rt.h include/nglo_rt/export.h include/nglo_rt/knn.hpp include/nglo_rt/pca.hpp
               ${CMAKE_CURRENT_BINARY_DIR}/generated/nglo_rt/version.hpp
         DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/nglo_rt)
 install(EXPORT nglo_rtTargets NAMESPACE nglo_rt:: DESTINATION ${NGLO_RT_CMAKE_DIR})

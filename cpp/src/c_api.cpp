@@ -6,6 +6,7 @@
 #include <string>
 
 #include "nglo_rt/knn.hpp"
+#include "nglo_rt/pca.hpp"
 #include "nglo_rt/version.hpp"
 
 struct nglo_knn_index {
@@ -91,6 +92,15 @@ nglo_status nglo_knn(const double* points, size_t n, const double* queries, size
     } else {
       index.query(queries, m, k, num_threads, indices, distances);
     }
+  });
+}
+
+nglo_status nglo_pca_normals(const double* points, size_t n, size_t k, int num_threads,
+                             float* normals) {
+  return guarded([&] {
+    require(k >= 3, "k must be at least 3 for PCA normals");
+    nglo::KnnIndex index(points, n);
+    nglo::pca_normals(index, k, num_threads, normals);
   });
 }
 

@@ -9,6 +9,7 @@
 #include <stdexcept>
 #include <string>
 #include <thread>
+#include <utility>
 #include <vector>
 
 #include "parallel.hpp"
@@ -160,6 +161,31 @@ void require_finite(const double* xyz, std::size_t count, const char* what) {
 constexpr std::size_t kLeafSize = 16;
 constexpr std::size_t kQueryBlock = 256;
 
+// Writes row i straight into caller-owned (m x k) arrays.
+struct ArraySink {
+  std::size_t k;
+  std::int64_t* indices;
+  float* distances;
+  std::pair<std::int64_t*, float*> operator()(std::size_t i, std::vector<std::int64_t>&,
+                                              std::vector<float>&) const {
+    return {indices + i * k, distances + i * k};
+  }
+  void done(std::size_t, const std::int64_t*, const float*) const {}
+};
+
+// Fills a per-thread row buffer and hands it to a visitor.
+struct VisitSink {
+  std::size_t k;
+  const KnnIndex::RowVisitor& visit;
+  std::pair<std::int64_t*, float*> operator()(std::size_t, std::vector<std::int64_t>& ri,
+                                              std::vector<float>& rd) const {
+    ri.resize(k);
+    rd.resize(k);
+    return {ri.data(), rd.data()};
+  }
+  void done(std::size_t i, const std::int64_t* ip, const float* dp) const { visit(i, ip, dp); }
+};
+
 }  // namespace
 
 struct KnnIndex::Impl {
@@ -178,24 +204,29 @@ struct KnnIndex::Impl {
     }
   }
 
-  // Runs queries order[b..e) (positions into `q`, already centred); self_query: q is the cloud.
-  template <class QueryAt>
+  // Runs queries order[0..m) (or 0..m), query_at(i, p) giving query i already centred;
+  // self_query: the queries are the cloud. Row i goes to out(i, buffer) -> (indices, distances).
+  template <class QueryAt, class Out>
   void run(std::size_t m, std::size_t k, int num_threads, const std::size_t* order,
-           QueryAt&& query_at, bool self_query, std::int64_t* indices, float* distances) const {
+           QueryAt&& query_at, bool self_query, Out&& out) const {
     detail::parallel_for(m, kQueryBlock, resolve_threads(num_threads), [&](std::size_t b,
                                                                             std::size_t e) {
       std::vector<OrderedKnnResult::Entry> buffer;
       buffer.reserve(2 * k);
+      std::vector<std::int64_t> row_idx;
+      std::vector<float> row_dist;
       double p[3];
       for (std::size_t s = b; s < e; ++s) {
         const std::size_t qi = order ? order[s] : s;
         query_at(qi, p);
         const std::int64_t self = self_query ? static_cast<std::int64_t>(qi) : -2;
+        auto [ip, dp] = out(qi, row_idx, row_dist);
         if (k <= kSortedResultMaxK) {
-          search<SortedKnnResult>(buffer, k, self, p, indices + qi * k, distances + qi * k);
+          search<SortedKnnResult>(buffer, k, self, p, ip, dp);
         } else {
-          search<OrderedKnnResult>(buffer, k, self, p, indices + qi * k, distances + qi * k);
+          search<OrderedKnnResult>(buffer, k, self, p, ip, dp);
         }
+        out.done(qi, ip, dp);
       }
     });
   }
@@ -256,7 +287,7 @@ void KnnIndex::query(const double* queries, std::size_t m, std::size_t k, int nu
   auto at = [&](std::size_t i, double* p) {
     for (int d = 0; d < 3; ++d) p[d] = queries[3 * i + d] - c[d];
   };
-  impl_->run(m, k, num_threads, nullptr, at, false, indices, distances);
+  impl_->run(m, k, num_threads, nullptr, at, false, ArraySink{k, indices, distances});
 }
 
 void KnnIndex::query_self(std::size_t k, int num_threads, std::int64_t* indices,
@@ -270,7 +301,21 @@ void KnnIndex::query_self(std::size_t k, int num_threads, std::int64_t* indices,
   };
   // Visiting queries in the tree's leaf order keeps neighbouring queries on the same cache lines.
   const std::vector<std::size_t>& order = impl_->tree.vAcc;
-  impl_->run(size(), k, num_threads, order.data(), at, true, indices, distances);
+  impl_->run(size(), k, num_threads, order.data(), at, true, ArraySink{k, indices, distances});
 }
+
+void KnnIndex::visit_self(std::size_t k, int num_threads, const RowVisitor& visit) const {
+  impl_->check_k(k);
+  const auto& xyz = impl_->cloud.xyz;
+  auto at = [&](std::size_t i, double* p) {
+    for (int d = 0; d < 3; ++d) p[d] = xyz[3 * i + d];
+  };
+  const std::vector<std::size_t>& order = impl_->tree.vAcc;
+  impl_->run(size(), k, num_threads, order.data(), at, true, VisitSink{k, visit});
+}
+
+const double* KnnIndex::centred_points() const { return impl_->cloud.xyz.data(); }
+
+const double* KnnIndex::centre() const { return impl_->centre; }
 
 }  // namespace nglo

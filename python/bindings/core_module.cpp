@@ -9,6 +9,7 @@
 
 #include "nglo_rt/knn.hpp"
 #include "nglo_rt/nglo_rt.h"
+#include "nglo_rt/pca.hpp"
 
 namespace py = pybind11;
 
@@ -70,4 +71,17 @@ PYBIND11_MODULE(_core, m) {
             });
           },
           py::arg("k"), py::arg("num_threads"));
+
+  m.def(
+      "pca_normals",
+      [](const nglo::KnnIndex& index, std::size_t k, int num_threads) {
+        py::array_t<float> normals({static_cast<py::ssize_t>(index.size()), py::ssize_t{3}});
+        float* out = normals.mutable_data();
+        {
+          py::gil_scoped_release release;
+          nglo::pca_normals(index, k, num_threads, out);
+        }
+        return normals;
+      },
+      py::arg("index"), py::arg("k"), py::arg("num_threads"));
 }

@@ -3,6 +3,7 @@
 
 #include <cstddef>
 #include <cstdint>
+#include <functional>
 #include <memory>
 
 #include "nglo_rt/export.h"
@@ -33,6 +34,16 @@ class NGLO_API KnnIndex {
 
   // Same with the indexed points themselves as queries (m = size()); row i starts with i.
   void query_self(std::size_t k, int num_threads, std::int64_t* indices, float* distances) const;
+
+  // Self query that hands each row to `visit(i, indices, distances)` instead of storing all of
+  // them (for per-point work on large k). Rows are visited on worker threads, in no fixed order.
+  using RowVisitor =
+      std::function<void(std::size_t i, const std::int64_t* indices, const float* distances)>;
+  void visit_self(std::size_t k, int num_threads, const RowVisitor& visit) const;
+
+  // The indexed points, centred on `centre()` (n x 3, row-major).
+  const double* centred_points() const;
+  const double* centre() const;
 
  private:
   struct Impl;

@@ -53,6 +53,11 @@ NGLO_API nglo_status nglo_knn_index_query_self(const nglo_knn_index* index, size
 NGLO_API nglo_status nglo_knn(const double* points, size_t n, const double* queries, size_t m,
                               size_t k, int num_threads, int64_t* indices, float* distances);
 
+/* Unoriented PCA normals (n x 3 float32, unit) from each point's k nearest neighbours
+ * (3 <= k <= n, self included). */
+NGLO_API nglo_status nglo_pca_normals(const double* points, size_t n, size_t k, int num_threads,
+                                      float* normals);
+
 #ifdef __cplusplus
 }
 #endif
