@@ -24,6 +24,8 @@ add_library(nglo_rt SHARED
   src/c_api.cpp
   src/knn.cpp
   src/pca.cpp
+  src/mlp.cpp
+  src/ngl.cpp
 )
 add_library(nglo_rt::nglo_rt ALIAS nglo_rt)
 target_include_directories(nglo_rt
@@ -49,6 +51,7 @@ install(TARGETS nglo_rt EXPORT nglo_rtTargets
   ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR}
   RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
 install(FILES include/nglo_rt/nglo_rt.h include/nglo_rt/export.h include/nglo_rt/knn.hpp include/nglo_rt/pca.hpp
+              include/nglo_rt/ngl.hpp
               ${CMAKE_CURRENT_BINARY_DIR}/generated/nglo_rt/version.hpp
         DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/nglo_rt)
 install(EXPORT nglo_rtTargets NAMESPACE nglo_rt:: DESTINATION ${NGLO_RT_CMAKE_DIR})

@@ -314,6 +314,19 @@ void KnnIndex::visit_self(std::size_t k, int num_threads, const RowVisitor& visi
   impl_->run(size(), k, num_threads, order.data(), at, true, VisitSink{k, visit});
 }
 
+void KnnIndex::visit(const double* queries, std::size_t m, std::size_t k, int num_threads,
+                     const RowVisitor& visit) const {
+  impl_->check_k(k);
+  if (m == 0) return;
+  if (queries == nullptr) throw std::invalid_argument("null pointer passed to KnnIndex::visit");
+  require_finite(queries, 3 * m, "queries");
+  const double* c = impl_->centre;
+  auto at = [&](std::size_t i, double* p) {
+    for (int d = 0; d < 3; ++d) p[d] = queries[3 * i + d] - c[d];
+  };
+  impl_->run(m, k, num_threads, nullptr, at, false, VisitSink{k, visit});
+}
+
 const double* KnnIndex::centred_points() const { return impl_->cloud.xyz.data(); }
 
 const double* KnnIndex::centre() const { return impl_->centre; }

@@ -6,9 +6,11 @@
 #include <cstdint>
 #include <memory>
 #include <stdexcept>
+#include <string>
 
 #include "nglo_rt/knn.hpp"
 #include "nglo_rt/nglo_rt.h"
+#include "nglo_rt/ngl.hpp"
 #include "nglo_rt/pca.hpp"
 
 namespace py = pybind11;
@@ -16,6 +18,27 @@ namespace py = pybind11;
 namespace {
 
 using Points = py::array_t<double, py::array::c_style | py::array::forcecast>;
+using Floats = py::array_t<float, py::array::c_style | py::array::forcecast>;
+
+nglo::MlpShape mlp_shape(int width, int depth) {
+  nglo::MlpShape s;
+  s.width = width;
+  s.depth = depth;
+  return s;
+}
+
+const float* checked_params(const Floats& params, const nglo::MlpShape& s) {
+  if (params.ndim() != 1 || static_cast<std::size_t>(params.shape(0)) != s.parameter_count())
+    throw std::invalid_argument("params must be a flat array of " +
+                                std::to_string(s.parameter_count()) + " floats");
+  return params.data();
+}
+
+std::size_t rows3(const Floats& a, const char* name) {
+  if (a.ndim() != 2 || a.shape(1) != 3)
+    throw std::invalid_argument(std::string(name) + " must have shape (M, 3)");
+  return static_cast<std::size_t>(a.shape(0));
+}
 
 std::size_t rows_of(const Points& a, const char* name) {
   if (a.ndim() != 2 || a.shape(1) != 3)
@@ -84,4 +107,77 @@ PYBIND11_MODULE(_core, m) {
         return normals;
       },
       py::arg("index"), py::arg("k"), py::arg("num_threads"));
+
+  m.def(
+      "ngl_normals",
+      [](const Points& points, int width, int depth, int steps, int batch, int k_target,
+         int k_sigma, double queries_per_point, double learning_rate, double init_radius,
+         std::uint64_t seed, int num_threads) {
+        const std::size_t n = rows_of(points, "points");
+        nglo::NglOptions o;
+        o.shape = mlp_shape(width, depth);
+        o.steps = steps;
+        o.batch = batch;
+        o.k_target = k_target;
+        o.k_sigma = k_sigma;
+        o.queries_per_point = queries_per_point;
+        o.learning_rate = learning_rate;
+        o.init_radius = init_radius;
+        o.seed = seed;
+        py::array_t<float> normals({static_cast<py::ssize_t>(n), py::ssize_t{3}});
+        float* out = normals.mutable_data();
+        const double* p = points.data();
+        nglo::NglReport r;
+        {
+          py::gil_scoped_release release;
+          r = nglo::ngl_normals(p, n, o, num_threads, out);
+        }
+        py::dict report;
+        report["first_loss"] = r.first_loss;
+        report["last_loss"] = r.last_loss;
+        report["flipped"] = r.flipped;
+        report["outward_vote"] = r.outward_vote;
+        return py::make_tuple(normals, report);
+      },
+      py::arg("points"), py::kw_only(), py::arg("width"), py::arg("depth"), py::arg("steps"),
+      py::arg("batch"), py::arg("k_target"), py::arg("k_sigma"), py::arg("queries_per_point"),
+      py::arg("learning_rate"), py::arg("init_radius"), py::arg("seed"), py::arg("num_threads"));
+
+  m.def(
+      "mlp_initial_parameters",
+      [](int width, int depth, double radius, std::uint64_t seed) {
+        const auto v = nglo::mlp_initial_parameters(mlp_shape(width, depth), radius, seed);
+        py::array_t<float> out(static_cast<py::ssize_t>(v.size()));
+        std::copy(v.begin(), v.end(), out.mutable_data());
+        return out;
+      },
+      py::arg("width"), py::arg("depth"), py::arg("radius"), py::arg("seed"));
+
+  m.def(
+      "mlp_eval",
+      [](int width, int depth, const Floats& params, const Floats& x) {
+        const auto s = mlp_shape(width, depth);
+        const float* pp = checked_params(params, s);
+        const std::size_t m = rows3(x, "x");
+        py::array_t<float> f(static_cast<py::ssize_t>(m));
+        py::array_t<float> g({static_cast<py::ssize_t>(m), py::ssize_t{3}});
+        nglo::mlp_eval(s, pp, x.data(), m, f.mutable_data(), g.mutable_data());
+        return py::make_tuple(f, g);
+      },
+      py::arg("width"), py::arg("depth"), py::arg("params"), py::arg("x"));
+
+  m.def(
+      "mlp_loss_and_gradient",
+      [](int width, int depth, const Floats& params, const Floats& q, const Floats& t) {
+        const auto s = mlp_shape(width, depth);
+        const float* pp = checked_params(params, s);
+        const std::size_t m = rows3(q, "queries");
+        if (rows3(t, "targets") != m) throw std::invalid_argument("targets must match queries");
+        py::array_t<float> g(static_cast<py::ssize_t>(s.parameter_count()));
+        const double loss = nglo::mlp_loss_and_gradient(s, pp, q.data(), t.data(), m,
+                                                        g.mutable_data());
+        return py::make_tuple(loss, g);
+      },
+      py::arg("width"), py::arg("depth"), py::arg("params"), py::arg("queries"),
+      py::arg("targets"));
 }

@@ -40,6 +40,9 @@ class NGLO_API KnnIndex {
   using RowVisitor =
       std::function<void(std::size_t i, const std::int64_t* indices, const float* distances)>;
   void visit_self(std::size_t k, int num_threads, const RowVisitor& visit) const;
+  // The same for m separate queries (m x 3 float64, in the caller's coordinates).
+  void visit(const double* queries, std::size_t m, std::size_t k, int num_threads,
+             const RowVisitor& visit) const;
 
   // The indexed points, centred on `centre()` (n x 3, row-major).
   const double* centred_points() const;

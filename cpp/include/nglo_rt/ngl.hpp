@@ -1,0 +1,61 @@
+// NGL: a per-cloud MLP f: R^3 -> R whose normalised gradient gives consistently oriented normals.
+#pragma once
+
+#include <cstddef>
+#include <cstdint>
+#include <vector>
+
+#include "nglo_rt/export.h"
+
+namespace nglo {
+
+// A ReLU MLP 3 -> width x depth -> 1 with its parameters in one flat float vector, laid out
+// layer by layer as W (out x in, row-major) then b (out).
+struct NGLO_API MlpShape {
+  int width = 64;
+  int depth = 3;  // hidden layers
+  std::size_t parameter_count() const;
+};
+
+// Fitting settings. The cloud is normalised first (bounding-box centre, largest extent 1), so
+// none of these depends on the input's units.
+struct NGLO_API NglOptions {
+  MlpShape shape;
+  int steps = 600;           // Adam steps
+  int batch = 2048;          // queries per step
+  int k_target = 64;         // neighbours averaged into each query's target vector
+  int k_sigma = 50;          // query jitter sigma = distance to this neighbour
+  double queries_per_point = 1.0;  // size of the precomputed query pool, relative to N
+  double learning_rate = 3e-3;     // decays by cosine to 5 % over the run
+  double init_radius = 0.3;        // geometric initialisation: f starts as |x| - r
+  std::uint64_t seed = 0;
+};
+
+struct NGLO_API NglReport {
+  double first_loss = 0, last_loss = 0;  // mean loss over the first / last 5 % of steps
+  bool flipped = false;                  // the field's sign was reversed to face outward
+  double outward_vote = 0;               // support for the chosen side, in [0, 1]
+};
+
+// Oriented unit normals (n x 3 float32) for n points (n x 3 float64): grad f / |grad f| at each
+// point, with the global sign chosen so that the extreme points of the cloud face away from it.
+// Deterministic for given options; independent of num_threads.
+NGLO_API NglReport ngl_normals(const double* points, std::size_t n, const NglOptions& options,
+                               int num_threads, float* normals);
+
+// Low-level access for tests and ablations ------------------------------------------------------
+
+// f and grad f at m points (m x 3 float32) for the given parameters.
+NGLO_API void mlp_eval(const MlpShape& shape, const float* params, const float* x, std::size_t m,
+                       float* f, float* grad);
+
+// Mean NGL loss over m queries, || f(q) grad f(q)/|grad f(q)| - t(q) ||, and its gradient with
+// respect to the parameters (same layout as params). t: m x 3 target vectors.
+NGLO_API double mlp_loss_and_gradient(const MlpShape& shape, const float* params, const float* q,
+                                      const float* targets, std::size_t m, float* param_grad);
+
+// The geometric initialisation used by ngl_normals.
+NGLO_API std::vector<float> mlp_initial_parameters(const MlpShape& shape, double radius,
+                                                   std::uint64_t seed);
+
+}  // namespace nglo

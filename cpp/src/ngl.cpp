@@ -1,0 +1,216 @@
+// NGL fitting: query pool with kNN targets, Adam on the NGL loss, gradient at the points, and an
+// explicit choice of the outward side.
+#include "nglo_rt/ngl.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <numeric>
+#include <random>
+#include <stdexcept>
+#include <string>
+
+#include "mlp.hpp"
+#include "nglo_rt/knn.hpp"
+#include "parallel.hpp"
+
+namespace nglo {
+
+namespace {
+
+constexpr std::size_t kChunk = 128;  // samples per gradient chunk (fixed: thread-independent sums)
+
+void check(const NglOptions& o, std::size_t n) {
+  auto bad = [](const std::string& what) { throw std::invalid_argument("NGL option " + what); };
+  if (n < 2) throw std::invalid_argument("NGL needs at least 2 points, got " + std::to_string(n));
+  if (o.steps < 1) bad("steps must be >= 1");
+  if (o.batch < 1) bad("batch must be >= 1");
+  if (o.k_target < 1) bad("k_target must be >= 1");
+  if (o.k_sigma < 1) bad("k_sigma must be >= 1");
+  if (!(o.queries_per_point > 0)) bad("queries_per_point must be > 0");
+  if (!(o.learning_rate > 0)) bad("learning_rate must be > 0");
+}
+
+// Centre on the bounding box and scale its largest extent to 1 (float64, then float32).
+std::vector<float> normalised(const KnnIndex& index, double* scale_out) {
+  const std::size_t n = index.size();
+  const double* p = index.centred_points();  // already centred on the bounding box
+  double ext = 0;
+  for (std::size_t i = 0; i < 3 * n; ++i) ext = std::max(ext, std::fabs(p[i]));
+  const double scale = ext > 0 ? 0.5 / ext : 1.0;
+  std::vector<float> out(3 * n);
+  for (std::size_t i = 0; i < 3 * n; ++i) out[i] = static_cast<float>(p[i] * scale);
+  *scale_out = scale;
+  return out;
+}
+
+struct QueryPool {
+  std::vector<float> q, t;  // m x 3 queries and targets, normalised coordinates
+  std::size_t size() const { return q.size() / 3; }
+};
+
+QueryPool make_pool(const KnnIndex& index, double scale, const NglOptions& o, int threads) {
+  const std::size_t n = index.size();
+  const std::size_t ks = std::min<std::size_t>(o.k_sigma + 1, n);  // +1: row starts with self
+  std::vector<double> sigma(n);
+  index.visit_self(ks, threads, [&](std::size_t i, const std::int64_t*, const float* d) {
+    sigma[i] = d[ks - 1];
+  });
+  const std::size_t m = std::max<std::size_t>(1, std::llround(o.queries_per_point * n));
+  std::vector<double> q(3 * m);
+  const double* p = index.centred_points();
+  const double* c = index.centre();
+  // Blocks with their own seeded generators: the pool does not depend on the thread count.
+  const std::size_t block = 4096;
+  detail::parallel_for((m + block - 1) / block, 1, threads, [&](std::size_t b0, std::size_t b1) {
+    for (std::size_t b = b0; b < b1; ++b) {
+      std::mt19937_64 rng(o.seed * 0x9e3779b97f4a7c15ULL + b + 1);
+      std::normal_distribution<double> g(0.0, 1.0);
+      for (std::size_t j = b * block; j < std::min(m, (b + 1) * block); ++j) {
+        const std::size_t i = j % n;
+        for (int d = 0; d < 3; ++d) q[3 * j + d] = p[3 * i + d] + c[d] + sigma[i] * g(rng);
+      }
+    }
+  });
+  QueryPool pool;
+  pool.q.resize(3 * m);
+  pool.t.resize(3 * m);
+  const std::size_t kt = std::min<std::size_t>(o.k_target, n);
+  index.visit(q.data(), m, kt, threads, [&](std::size_t j, const std::int64_t* nb, const float*) {
+    double mean[3] = {0, 0, 0};
+    for (std::size_t a = 0; a < kt; ++a)
+      for (int d = 0; d < 3; ++d) mean[d] += p[3 * nb[a] + d];
+    for (int d = 0; d < 3; ++d) {
+      const double qd = q[3 * j + d] - c[d];
+      pool.q[3 * j + d] = static_cast<float>(qd * scale);
+      pool.t[3 * j + d] = static_cast<float>((qd - mean[d] / double(kt)) * scale);
+    }
+  });
+  return pool;
+}
+
+class Adam {
+ public:
+  explicit Adam(std::size_t n) : m_(n, 0.0), v_(n, 0.0) {}
+  void step(float* params, const float* grad, double lr) {
+    ++t_;
+    const double b1 = 0.9, b2 = 0.999, eps = 1e-8;
+    const double c1 = 1.0 - std::pow(b1, t_), c2 = 1.0 - std::pow(b2, t_);
+    for (std::size_t i = 0; i < m_.size(); ++i) {
+      m_[i] = b1 * m_[i] + (1 - b1) * grad[i];
+      v_[i] = b2 * v_[i] + (1 - b2) * double(grad[i]) * grad[i];
+      params[i] -= static_cast<float>(lr * (m_[i] / c1) / (std::sqrt(v_[i] / c2) + eps));
+    }
+  }
+
+ private:
+  std::vector<double> m_, v_;
+  int t_ = 0;
+};
+
+// Picks the outward side: on a closed surface, the points furthest along any direction d have
+// outward normals with n . d > 0. Votes over 26 directions and the extreme 0.2 % of points each.
+double outward_vote(const float* x, const float* normals, std::size_t n) {
+  const std::size_t top = std::max<std::size_t>(1, n / 500);
+  std::vector<std::pair<float, std::size_t>> proj(n);
+  double agree = 0, total = 0;
+  for (int a = -1; a <= 1; ++a)
+    for (int b = -1; b <= 1; ++b)
+      for (int c = -1; c <= 1; ++c) {
+        if (a == 0 && b == 0 && c == 0) continue;
+        const double len = std::sqrt(double(a * a + b * b + c * c));
+        const double d[3] = {a / len, b / len, c / len};
+        for (std::size_t i = 0; i < n; ++i)
+          proj[i] = {-static_cast<float>(d[0] * x[3 * i] + d[1] * x[3 * i + 1] + d[2] * x[3 * i + 2]), i};
+        std::partial_sort(proj.begin(), proj.begin() + top, proj.end());
+        for (std::size_t j = 0; j < top; ++j) {
+          const float* nn = normals + 3 * proj[j].second;
+          const double dot = d[0] * nn[0] + d[1] * nn[1] + d[2] * nn[2];
+          agree += dot > 0 ? 1 : 0;
+          total += 1;
+        }
+      }
+  return agree / total;
+}
+
+}  // namespace
+
+NglReport ngl_normals(const double* points, std::size_t n, const NglOptions& o, int num_threads,
+                      float* normals) {
+  if (normals == nullptr) throw std::invalid_argument("normals is a null pointer");
+  const int threads = resolve_threads(num_threads);
+  KnnIndex index(points, n);
+  check(o, n);
+  double scale = 1;
+  const std::vector<float> x = normalised(index, &scale);
+  const QueryPool pool = make_pool(index, scale, o, threads);
+
+  const detail::MlpLayout layout(o.shape);
+  std::vector<float> params = mlp_initial_parameters(o.shape, o.init_radius, o.seed);
+  detail::MlpTransposed wt;
+  Adam adam(layout.total);
+
+  const std::size_t batch = static_cast<std::size_t>(o.batch);
+  const std::size_t chunks = (batch + kChunk - 1) / kChunk;
+  std::vector<float> chunk_grad(chunks * layout.total);
+  std::vector<double> chunk_loss(chunks);
+  std::vector<float> grad(layout.total);
+  std::vector<float> bq(3 * batch), bt(3 * batch);
+  std::vector<detail::MlpWorkspace> ws;
+  for (int t = 0; t < threads; ++t) ws.emplace_back(layout, kChunk);
+  std::mt19937_64 rng(o.seed ^ 0x51a7e5ULL);
+  std::uniform_int_distribution<std::size_t> pick(0, pool.size() - 1);
+  const std::size_t tail = std::max(1, o.steps / 20);
+  NglReport report;
+
+  for (int step = 0; step < o.steps; ++step) {
+    for (std::size_t j = 0; j < batch; ++j) {
+      const std::size_t s = pick(rng);
+      std::copy(&pool.q[3 * s], &pool.q[3 * s] + 3, &bq[3 * j]);
+      std::copy(&pool.t[3 * s], &pool.t[3 * s] + 3, &bt[3 * j]);
+    }
+    wt.update(layout, params.data());
+    std::fill(chunk_grad.begin(), chunk_grad.end(), 0.0f);
+    detail::parallel_for_workers(chunks, 1, threads, [&](std::size_t w, std::size_t c0,
+                                                         std::size_t c1) {
+      for (std::size_t c = c0; c < c1; ++c) {
+        const std::size_t b = c * kChunk, m = std::min(kChunk, batch - b);
+        chunk_loss[c] = ws[w].loss_gradient(params.data(), wt, &bq[3 * b], &bt[3 * b], m,
+                                            1.0 / double(batch), &chunk_grad[c * layout.total]);
+      }
+    });
+    std::fill(grad.begin(), grad.end(), 0.0f);
+    double loss = 0;
+    for (std::size_t c = 0; c < chunks; ++c) {  // fixed order: same sums for any thread count
+      loss += chunk_loss[c];
+      const float* g = &chunk_grad[c * layout.total];
+      for (std::size_t i = 0; i < layout.total; ++i) grad[i] += g[i];
+    }
+    if (step < static_cast<int>(tail)) report.first_loss += loss / double(tail);
+    if (step >= o.steps - static_cast<int>(tail)) report.last_loss += loss / double(tail);
+    const double progress = double(step) / double(std::max(1, o.steps - 1));
+    const double lr = o.learning_rate * (0.05 + 0.95 * 0.5 * (1 + std::cos(3.14159265358979 * progress)));
+    adam.step(params.data(), grad.data(), lr);
+  }
+
+  // Gradient at every point.
+  wt.update(layout, params.data());
+  std::vector<float> f(n), g(3 * n);
+  detail::parallel_for(n, 4096, threads, [&](std::size_t b, std::size_t e) {
+    detail::MlpWorkspace w(layout, 256);
+    w.eval(params.data(), wt, &x[3 * b], e - b, &f[b], &g[3 * b]);
+  });
+  for (std::size_t i = 0; i < n; ++i) {
+    const float* gi = &g[3 * i];
+    const double len = std::sqrt(double(gi[0]) * gi[0] + double(gi[1]) * gi[1] + double(gi[2]) * gi[2]);
+    for (int d = 0; d < 3; ++d)
+      normals[3 * i + d] = len > 0 ? static_cast<float>(gi[d] / len) : (d == 2 ? 1.0f : 0.0f);
+  }
+  const double vote = outward_vote(x.data(), normals, n);
+  report.flipped = vote < 0.5;
+  report.outward_vote = report.flipped ? 1.0 - vote : vote;
+  if (report.flipped)
+    for (std::size_t i = 0; i < 3 * n; ++i) normals[i] = -normals[i];
+  return report;
+}
+
+}  // namespace nglo
