@@ -44,6 +44,18 @@ if(CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
   target_compile_options(nglo_rt PRIVATE -Wall -Wextra)
 endif()
 
+# The package is built where it runs (pip install from source), so by default the core uses the
+# build machine's vector units (AVX2/FMA roughly halve NGL's fitting time). Turn off for wheels
+# meant for other machines: pip install . -C cmake.define.NGLO_RT_NATIVE=OFF
+option(NGLO_RT_NATIVE "Optimise the core for the build machine's CPU (-march=native)" ON)
+if(NGLO_RT_NATIVE AND CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
+  include(CheckCXXCompilerFlag)
+  check_cxx_compiler_flag(-march=native NGLO_RT_HAS_MARCH_NATIVE)
+  if(NGLO_RT_HAS_MARCH_NATIVE)
+    target_compile_options(nglo_rt PRIVATE -march=native)
+  endif()
+endif()
+
 # Installed layout (inside the wheel: site-packages/nglo_rt/): lib/, include/, lib/cmake/nglo_rt/.
 set(NGLO_RT_CMAKE_DIR ${CMAKE_INSTALL_LIBDIR}/cmake/nglo_rt)
 install(TARGETS nglo_rt EXPORT nglo_rtTargets

@@ -1,15 +1,16 @@
 """nglo_rt: fast CPU oriented point-cloud normals (NGLO).
 
-Public API: :func:`knn`, :func:`pca_normals`. The compiled core is also a C/C++ shared library; run
+Public API: :func:`estimate` (oriented normals), :func:`knn`, :func:`pca_normals`. The compiled core is also a C/C++ shared library; run
 ``python -m nglo_rt --cmake-dir`` for the directory to give CMake's ``find_package(nglo_rt)``.
 """
 
 from __future__ import annotations
 
 from . import _core
+from .estimate import estimate
 from .knn import knn
 from .pca import pca_normals
 
 __version__: str = _core.__version__
 
-__all__ = ["__version__", "knn", "pca_normals"]
+__all__ = ["__version__", "estimate", "knn", "pca_normals"]

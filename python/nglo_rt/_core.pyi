@@ -16,3 +16,30 @@ class KnnIndex:
     ) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float32]]: ...
 
 def pca_normals(index: KnnIndex, k: int, num_threads: int) -> npt.NDArray[np.float32]: ...
+
+def ngl_normals(
+    points: npt.NDArray[np.float64],
+    *,
+    width: int,
+    depth: int,
+    steps: int,
+    batch: int,
+    k_target: int,
+    k_sigma: int,
+    queries_per_point: float,
+    learning_rate: float,
+    init_radius: float,
+    seed: int,
+    num_threads: int,
+) -> tuple[npt.NDArray[np.float32], dict[str, float | bool]]: ...
+def mlp_initial_parameters(width: int, depth: int, radius: float, seed: int) -> npt.NDArray[np.float32]: ...
+def mlp_eval(
+    width: int, depth: int, params: npt.NDArray[np.float32], x: npt.NDArray[np.float32]
+) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]: ...
+def mlp_loss_and_gradient(
+    width: int,
+    depth: int,
+    params: npt.NDArray[np.float32],
+    queries: npt.NDArray[np.float32],
+    targets: npt.NDArray[np.float32],
+) -> tuple[float, npt.NDArray[np.float32]]: ...

@@ -1,0 +1,92 @@
+"""nglo_rt.estimate(refine=False): NGL normals face outward, are deterministic and validated."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import nglo_rt
+from nglo_rt.ngl import NglSettings, ngl_normals
+
+# A reduced fit keeps these tests fast; the defaults are measured by the benchmark instead.
+FAST = NglSettings(width=32, depth=2, steps=120, batch=512)
+
+
+def _torus(n, rng, R=1.0, r=0.4):
+    u, v = rng.uniform(0, 2 * np.pi, (2, 4 * n))
+    keep = rng.uniform(0, 1 + r / R, 4 * n) < 1 + (r / R) * np.cos(v)  # uniform by area
+    u, v = u[keep][:n], v[keep][:n]
+    ring = np.stack([np.cos(u), np.sin(u), np.zeros_like(u)], 1)
+    normal = np.cos(v)[:, None] * ring + np.sin(v)[:, None] * np.array([0, 0, 1.0])
+    return R * ring + r * normal, normal
+
+
+def _box(n, rng, half=(1.0, 0.6, 0.3)):
+    half = np.asarray(half)
+    areas = np.array([half[1] * half[2], half[0] * half[2], half[0] * half[1]] * 2)
+    face = rng.choice(6, n, p=areas / areas.sum())
+    axis, sign = face % 3, np.where(face < 3, 1.0, -1.0)
+    p = rng.uniform(-1, 1, (n, 3)) * half
+    p[np.arange(n), axis] = sign * half[axis]
+    normal = np.zeros((n, 3))
+    normal[np.arange(n), axis] = sign
+    return p, normal
+
+
+@pytest.mark.parametrize("make", [_torus, _box], ids=["torus", "box"])
+def test_normals_face_outward_on_closed_shapes(make):
+    rng = np.random.default_rng(0)
+    pts, gt = make(4000, rng)
+    # Rotate, scale and offset: the result must not depend on pose or units.
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    pts_t, gt_t = 250.0 * pts @ q.T + [3e5, -2e4, 7.0], gt @ q.T
+    n, report = ngl_normals(pts_t, settings=FAST, num_threads=2)
+    assert n.dtype == np.float32 and n.shape == pts.shape
+    np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0, atol=1e-5)
+    outward = (n * gt_t).sum(1) > 0
+    assert outward.mean() > 0.95, report
+
+
+def test_sign_is_decided_not_inherited_from_initialisation():
+    # A sphere whose inside the initial field (|x| - r around the bbox centre) gets right anyway
+    # and a shell offset so the cloud's bbox centre is outside the inner sphere: both face out.
+    rng = np.random.default_rng(1)
+    d = rng.normal(size=(3000, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    for radius in (0.05, 1.0, 40.0):
+        n, _ = ngl_normals(radius * d, settings=FAST)
+        assert ((n * d).sum(1) > 0).mean() > 0.95
+
+
+def test_same_seed_same_result_for_any_thread_count():
+    pts, _ = _torus(3000, np.random.default_rng(2))
+    a = nglo_rt.estimate(pts, refine=False, num_threads=1, seed=3)
+    b = nglo_rt.estimate(pts, refine=False, num_threads=2, seed=3)
+    c = nglo_rt.estimate(pts, refine=False, num_threads=5, seed=3)
+    np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(a, c)
+    d = nglo_rt.estimate(pts, refine=False, num_threads=2, seed=4)
+    assert not np.array_equal(a, d)
+
+
+def test_refine_not_available_yet_says_so():
+    with pytest.raises(NotImplementedError, match="refine=False"):
+        nglo_rt.estimate(np.random.default_rng(0).random((100, 3)))
+
+
+@pytest.mark.parametrize(
+    "bad,exc,match",
+    [
+        (np.zeros((10, 3)), ValueError, "at least 16 points"),
+        (np.zeros((20, 2)), ValueError, r"shape \(N, 3\)"),
+        (np.full((20, 3), np.nan), ValueError, "non-finite"),
+    ],
+)
+def test_bad_input(bad, exc, match):
+    with pytest.raises(exc, match=match):
+        nglo_rt.estimate(bad, refine=False)
+
+
+def test_bad_seed():
+    with pytest.raises(ValueError, match="seed"):
+        nglo_rt.estimate(np.random.default_rng(0).random((50, 3)), refine=False, seed=-1)
