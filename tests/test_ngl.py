@@ -9,7 +9,7 @@ import nglo_rt
 from nglo_rt.ngl import NglSettings, ngl_normals
 
 # A reduced fit keeps these tests fast; the defaults are measured by the benchmark instead.
-FAST = NglSettings(width=32, depth=2, steps=120, batch=512)
+FAST = NglSettings(width=32, depth=2, steps=200, batch=512)
 
 
 def _torus(n, rng, R=1.0, r=0.4):
@@ -36,7 +36,7 @@ def _box(n, rng, half=(1.0, 0.6, 0.3)):
 @pytest.mark.parametrize("make", [_torus, _box], ids=["torus", "box"])
 def test_normals_face_outward_on_closed_shapes(make):
     rng = np.random.default_rng(0)
-    pts, gt = make(4000, rng)
+    pts, gt = make(6000, rng)
     # Rotate, scale and offset: the result must not depend on pose or units.
     q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
     pts_t, gt_t = 250.0 * pts @ q.T + [3e5, -2e4, 7.0], gt @ q.T
@@ -60,13 +60,18 @@ def test_sign_is_decided_not_inherited_from_initialisation():
 
 def test_same_seed_same_result_for_any_thread_count():
     pts, _ = _torus(3000, np.random.default_rng(2))
-    a = nglo_rt.estimate(pts, refine=False, num_threads=1, seed=3)
-    b = nglo_rt.estimate(pts, refine=False, num_threads=2, seed=3)
-    c = nglo_rt.estimate(pts, refine=False, num_threads=5, seed=3)
-    np.testing.assert_array_equal(a, b)
-    np.testing.assert_array_equal(a, c)
-    d = nglo_rt.estimate(pts, refine=False, num_threads=2, seed=4)
-    assert not np.array_equal(a, d)
+    a, _ = ngl_normals(pts, settings=FAST, num_threads=1, seed=3)
+    for threads in (2, 5):
+        np.testing.assert_array_equal(a, ngl_normals(pts, settings=FAST, num_threads=threads, seed=3)[0])
+    assert not np.array_equal(a, ngl_normals(pts, settings=FAST, num_threads=2, seed=4)[0])
+
+
+def test_estimate_without_refinement_returns_unit_normals_in_input_order():
+    pts, gt = _torus(2000, np.random.default_rng(5))
+    n = nglo_rt.estimate(pts, refine=False, num_threads=2)
+    assert n.shape == (2000, 3) and n.dtype == np.float32
+    np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0, atol=1e-5)
+    assert np.median((n * gt).sum(1)) > 0.9  # point i's normal belongs to point i
 
 
 def test_refine_not_available_yet_says_so():

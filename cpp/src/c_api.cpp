@@ -6,6 +6,7 @@
 #include <string>
 
 #include "nglo_rt/knn.hpp"
+#include "nglo_rt/ngl.hpp"
 #include "nglo_rt/pca.hpp"
 #include "nglo_rt/version.hpp"
 
@@ -101,6 +102,16 @@ nglo_status nglo_pca_normals(const double* points, size_t n, size_t k, int num_t
     require(k >= 3, "k must be at least 3 for PCA normals");
     nglo::KnnIndex index(points, n);
     nglo::pca_normals(index, k, num_threads, normals);
+  });
+}
+
+nglo_status nglo_ngl_normals(const double* points, size_t n, uint64_t seed, int num_threads,
+                             float* normals) {
+  return guarded([&] {
+    require(n >= 16, "NGL needs at least 16 points");
+    nglo::NglOptions o;
+    o.seed = seed;
+    nglo::ngl_normals(points, n, o, num_threads, normals);
   });
 }
 

@@ -108,6 +108,21 @@ PYBIND11_MODULE(_core, m) {
       },
       py::arg("index"), py::arg("k"), py::arg("num_threads"));
 
+  {
+    const nglo::NglOptions d;  // the defaults live in C++ only; Python reads them from here
+    py::dict defaults;
+    defaults["width"] = d.shape.width;
+    defaults["depth"] = d.shape.depth;
+    defaults["steps"] = d.steps;
+    defaults["batch"] = d.batch;
+    defaults["k_target"] = d.k_target;
+    defaults["k_sigma"] = d.k_sigma;
+    defaults["queries_per_point"] = d.queries_per_point;
+    defaults["learning_rate"] = d.learning_rate;
+    defaults["init_radius"] = d.init_radius;
+    m.attr("NGL_DEFAULTS") = defaults;
+  }
+
   m.def(
       "ngl_normals",
       [](const Points& points, int width, int depth, int steps, int batch, int k_target,

@@ -2,6 +2,7 @@ import numpy as np
 import numpy.typing as npt
 
 __version__: str
+NGL_DEFAULTS: dict[str, int | float]
 
 def resolve_threads(requested: int) -> int: ...
 

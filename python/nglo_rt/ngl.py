@@ -13,23 +13,27 @@ from ._validate import as_count, as_points, resolve_threads
 MIN_POINTS = 16
 
 
+_D = _core.NGL_DEFAULTS  # one source for the defaults: the C++ core's NglOptions
+
+
 @dataclasses.dataclass(frozen=True)
 class NglSettings:
     """Fitting settings (chosen by the ablation in README.md; see there before changing them).
 
     All lengths are in the normalised frame (bounding-box centre, largest extent 1), so none of
-    these depends on the input's units.
+    these depends on the input's units. Defaults come from the C++ core, so the C API and Python
+    give the same result.
     """
 
-    width: int = 64  # hidden units per layer
-    depth: int = 3  # hidden layers
-    steps: int = 600  # Adam steps
-    batch: int = 2048  # queries per step
-    k_target: int = 64  # neighbours averaged into a query's target vector (paper: 64)
-    k_sigma: int = 50  # jitter sigma = distance to this neighbour (paper: 50)
-    queries_per_point: float = 1.0  # size of the precomputed query pool relative to N
-    learning_rate: float = 3e-3  # cosine-decayed to 5 %
-    init_radius: float = 0.3  # geometric initialisation: f starts as |x| - r
+    width: int = _D["width"]  # hidden units per layer
+    depth: int = _D["depth"]  # hidden layers
+    steps: int = _D["steps"]  # Adam steps
+    batch: int = _D["batch"]  # queries per step
+    k_target: int = _D["k_target"]  # neighbours averaged into a query's target (paper: 64)
+    k_sigma: int = _D["k_sigma"]  # jitter sigma = distance to this neighbour (paper: 50)
+    queries_per_point: float = _D["queries_per_point"]  # query pool size relative to N
+    learning_rate: float = _D["learning_rate"]  # cosine-decayed to 5 %
+    init_radius: float = _D["init_radius"]  # geometric initialisation: f starts as |x| - r
 
 
 DEFAULT_SETTINGS = NglSettings()

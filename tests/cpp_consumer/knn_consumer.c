@@ -1,5 +1,5 @@
 /* Calls the nglo_rt C API: kNN on a fixed pseudo-random cloud, checked against brute force,
- * plus the error path. Prints "knn_consumer ok <version>" and exits 0 on success. */
+ * the error path, and NGL normals on a sphere. Prints "knn_consumer ok <version>" and exits 0 on success. */
 #include <math.h>
 #include <stdint.h>
 #include <stdio.h>
@@ -65,6 +65,24 @@ int main(void) {
   nglo_knn_index_destroy(index);
   if (nglo_knn_index_create(NULL, 3, &index) != NGLO_INVALID_ARGUMENT || index != NULL)
     return fail("null points were accepted");
+
+  /* Oriented normals on a sphere face outward. */
+  static float nrm[N * 3];
+  for (int i = 0; i < N; ++i) { /* project the cloud onto the unit sphere around (0.5, 0.5, 0.5) */
+    double v[3], len = 0;
+    for (int c = 0; c < 3; ++c) { v[c] = pts[3 * i + c] - 0.5; len += v[c] * v[c]; }
+    len = sqrt(len);
+    for (int c = 0; c < 3; ++c) pts[3 * i + c] = 0.5 + v[c] / len;
+  }
+  if (nglo_ngl_normals(pts, N, 0, 2, nrm) != NGLO_OK) return fail("nglo_ngl_normals");
+  int outward = 0;
+  for (int i = 0; i < N; ++i) {
+    double d = 0;
+    for (int c = 0; c < 3; ++c) d += (pts[3 * i + c] - 0.5) * nrm[3 * i + c];
+    outward += d > 0;
+  }
+  if (outward < N * 95 / 100) return fail("NGL normals do not face outward");
+  if (nglo_ngl_normals(pts, 10, 0, 2, nrm) != NGLO_INVALID_ARGUMENT) return fail("n < 16 accepted");
 
   printf("knn_consumer ok %s\n", nglo_version());
   return 0;

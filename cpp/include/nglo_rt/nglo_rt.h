@@ -58,6 +58,11 @@ NGLO_API nglo_status nglo_knn(const double* points, size_t n, const double* quer
 NGLO_API nglo_status nglo_pca_normals(const double* points, size_t n, size_t k, int num_threads,
                                       float* normals);
 
+/* Oriented, outward unit normals (n x 3 float32) from NGL with the default settings (the same
+ * as Python's nglo_rt.estimate(points, refine=False, seed=seed)); n >= 16. */
+NGLO_API nglo_status nglo_ngl_normals(const double* points, size_t n, uint64_t seed,
+                                      int num_threads, float* normals);
+
 #ifdef __cplusplus
 }
 #endif
