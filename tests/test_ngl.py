@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -63,7 +65,11 @@ def test_same_seed_same_result_for_any_thread_count():
     a, _ = ngl_normals(pts, settings=FAST, num_threads=1, seed=3)
     for threads in (2, 5):
         np.testing.assert_array_equal(a, ngl_normals(pts, settings=FAST, num_threads=threads, seed=3)[0])
-    assert not np.array_equal(a, ngl_normals(pts, settings=FAST, num_threads=2, seed=4)[0])
+    # The seed reaches the fit: the raw gradient field differs between seeds (the default output
+    # snaps to PCA axes, which may then coincide exactly).
+    raw = dataclasses.replace(FAST, gradient_axis=True)
+    assert not np.array_equal(ngl_normals(pts, settings=raw, seed=3)[0],
+                              ngl_normals(pts, settings=raw, seed=4)[0])
 
 
 def test_estimate_without_refinement_returns_unit_normals_in_input_order():

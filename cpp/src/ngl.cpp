@@ -11,6 +11,7 @@
 
 #include "mlp.hpp"
 #include "nglo_rt/knn.hpp"
+#include "nglo_rt/pca.hpp"
 #include "parallel.hpp"
 
 namespace nglo {
@@ -132,6 +133,24 @@ double outward_vote(const float* x, const float* normals, std::size_t n) {
   return agree / total;
 }
 
+// Replaces each unit gradient in `normals` by the multi-scale PCA axis on the gradient's side.
+void orient_axes_by_field(const KnnIndex& index, int threads, float* normals) {
+  const std::size_t n = index.size();
+  static const std::size_t scales[] = {16, 32, 64, 128};
+  std::size_t ks[4], count = 0;
+  for (std::size_t k : scales)
+    if (k <= n) ks[count++] = k;
+  if (count == 0) ks[count++] = std::max<std::size_t>(3, n);
+  std::vector<float> axis(3 * n);
+  multiscale_pca_normals(index, ks, count, threads, axis.data());
+  for (std::size_t i = 0; i < n; ++i) {
+    const float* a = &axis[3 * i];
+    float* g = normals + 3 * i;
+    const float sign = a[0] * g[0] + a[1] * g[1] + a[2] * g[2] < 0 ? -1.0f : 1.0f;
+    for (int d = 0; d < 3; ++d) g[d] = sign * a[d];
+  }
+}
+
 }  // namespace
 
 NglReport ngl_normals(const double* points, std::size_t n, const NglOptions& o, int num_threads,
@@ -205,6 +224,7 @@ NglReport ngl_normals(const double* points, std::size_t n, const NglOptions& o, 
     for (int d = 0; d < 3; ++d)
       normals[3 * i + d] = len > 0 ? static_cast<float>(gi[d] / len) : (d == 2 ? 1.0f : 0.0f);
   }
+  if (!o.gradient_axis) orient_axes_by_field(index, threads, normals);
   const double vote = outward_vote(x.data(), normals, n);
   report.flipped = vote < 0.5;
   report.outward_vote = report.flipped ? 1.0 - vote : vote;

@@ -1,11 +1,75 @@
 #include "nglo_rt/pca.hpp"
 
+#include <algorithm>
 #include <cmath>
 #include <stdexcept>
 
 #include "eigen3.hpp"
 
 namespace nglo {
+
+namespace {
+
+// Unit least-variance axis of a covariance (sum of outer products about the mean), with the
+// sign rule; returns the surface variation l0 / (l0 + l1 + l2) (2 for a degenerate one).
+double axis_of(double c[3][3], float* out) {
+  if (c[0][0] + c[1][1] + c[2][2] <= 0.0) {  // all neighbours coincide: no plane
+    out[0] = 0.0f, out[1] = 0.0f, out[2] = 1.0f;
+    return 2.0;
+  }
+  double values[3], vectors[3][3];
+  detail::symmetric_eigen3(c, values, vectors);
+  const double* n = vectors[0];
+  int big = 0;
+  for (int d = 1; d < 3; ++d)
+    if (std::fabs(n[d]) > std::fabs(n[big])) big = d;
+  const double sign = n[big] < 0 ? -1.0 : 1.0;
+  const double len = std::sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2]);
+  for (int d = 0; d < 3; ++d) out[d] = static_cast<float>(sign * n[d] / len);
+  return std::max(0.0, values[0]) / (values[0] + values[1] + values[2]);
+}
+
+}  // namespace
+
+void multiscale_pca_normals(const KnnIndex& index, const std::size_t* ks, std::size_t n_scales,
+                            int num_threads, float* normals, std::uint8_t* chosen) {
+  if (normals == nullptr || ks == nullptr) throw std::invalid_argument("null pointer");
+  if (n_scales == 0 || n_scales > 255) throw std::invalid_argument("need 1 to 255 scales");
+  for (std::size_t s = 0; s < n_scales; ++s) {
+    if (ks[s] < 3 || ks[s] > index.size() || (s > 0 && ks[s] <= ks[s - 1]))
+      throw std::invalid_argument("scales must ascend, each in [3, n]");
+  }
+  const std::size_t kmax = ks[n_scales - 1];
+  const double* xyz = index.centred_points();
+  index.visit_self(kmax, num_threads, [&](std::size_t i, const std::int64_t* nb, const float*) {
+    // Prefix sums of x and x x^T, relative to the query point (keeps the sums well conditioned).
+    const double* o = xyz + 3 * i;
+    double s1[3] = {0, 0, 0}, s2[3][3] = {{0, 0, 0}, {0, 0, 0}, {0, 0, 0}};
+    double best = 1e300;
+    std::size_t j = 0;
+    for (std::size_t s = 0; s < n_scales; ++s) {
+      for (; j < ks[s]; ++j) {
+        double u[3];
+        for (int d = 0; d < 3; ++d) u[d] = xyz[3 * nb[j] + d] - o[d];
+        for (int r = 0; r < 3; ++r) {
+          s1[r] += u[r];
+          for (int c = r; c < 3; ++c) s2[r][c] += u[r] * u[c];
+        }
+      }
+      const double k = static_cast<double>(ks[s]);
+      double c[3][3];
+      for (int r = 0; r < 3; ++r)
+        for (int q = r; q < 3; ++q) c[r][q] = c[q][r] = s2[r][q] - s1[r] * s1[q] / k;
+      float cand[3];
+      const double variation = axis_of(c, cand);
+      if (variation < best) {
+        best = variation;
+        std::copy(cand, cand + 3, normals + 3 * i);
+        if (chosen) chosen[i] = static_cast<std::uint8_t>(s);
+      }
+    }
+  });
+}
 
 void pca_normals(const KnnIndex& index, std::size_t k, int num_threads, float* normals) {
   if (normals == nullptr) throw std::invalid_argument("normals is a null pointer");
@@ -25,20 +89,7 @@ void pca_normals(const KnnIndex& index, std::size_t k, int num_threads, float* n
     c[1][0] = c[0][1];
     c[2][0] = c[0][2];
     c[2][1] = c[1][2];
-    float* out = normals + 3 * i;
-    if (c[0][0] + c[1][1] + c[2][2] == 0.0) {  // all neighbours coincide: no plane
-      out[0] = 0.0f, out[1] = 0.0f, out[2] = 1.0f;
-      return;
-    }
-    double values[3], vectors[3][3];
-    detail::symmetric_eigen3(c, values, vectors);
-    const double* n = vectors[0];
-    int big = 0;
-    for (int d = 1; d < 3; ++d)
-      if (std::fabs(n[d]) > std::fabs(n[big])) big = d;
-    const double sign = n[big] < 0 ? -1.0 : 1.0;
-    const double len = std::sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2]);
-    for (int d = 0; d < 3; ++d) out[d] = static_cast<float>(sign * n[d] / len);
+    axis_of(c, normals + 3 * i);
   });
 }
 

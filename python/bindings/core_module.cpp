@@ -120,6 +120,7 @@ PYBIND11_MODULE(_core, m) {
     defaults["queries_per_point"] = d.queries_per_point;
     defaults["learning_rate"] = d.learning_rate;
     defaults["init_radius"] = d.init_radius;
+    defaults["gradient_axis"] = d.gradient_axis;
     m.attr("NGL_DEFAULTS") = defaults;
   }
 
@@ -127,7 +128,7 @@ PYBIND11_MODULE(_core, m) {
       "ngl_normals",
       [](const Points& points, int width, int depth, int steps, int batch, int k_target,
          int k_sigma, double queries_per_point, double learning_rate, double init_radius,
-         std::uint64_t seed, int num_threads) {
+         bool gradient_axis, std::uint64_t seed, int num_threads) {
         const std::size_t n = rows_of(points, "points");
         nglo::NglOptions o;
         o.shape = mlp_shape(width, depth);
@@ -138,6 +139,7 @@ PYBIND11_MODULE(_core, m) {
         o.queries_per_point = queries_per_point;
         o.learning_rate = learning_rate;
         o.init_radius = init_radius;
+        o.gradient_axis = gradient_axis;
         o.seed = seed;
         py::array_t<float> normals({static_cast<py::ssize_t>(n), py::ssize_t{3}});
         float* out = normals.mutable_data();
@@ -156,7 +158,9 @@ PYBIND11_MODULE(_core, m) {
       },
       py::arg("points"), py::kw_only(), py::arg("width"), py::arg("depth"), py::arg("steps"),
       py::arg("batch"), py::arg("k_target"), py::arg("k_sigma"), py::arg("queries_per_point"),
-      py::arg("learning_rate"), py::arg("init_radius"), py::arg("seed"), py::arg("num_threads"));
+      py::arg("learning_rate"), py::arg("init_radius"),
+      py::arg("gradient_axis"),
+      py::arg("seed"), py::arg("num_threads"));
 
   m.def(
       "mlp_initial_parameters",

@@ -2,7 +2,7 @@ import numpy as np
 import numpy.typing as npt
 
 __version__: str
-NGL_DEFAULTS: dict[str, int | float]
+NGL_DEFAULTS: dict[str, int | float | bool]
 
 def resolve_threads(requested: int) -> int: ...
 
@@ -30,6 +30,7 @@ def ngl_normals(
     queries_per_point: float,
     learning_rate: float,
     init_radius: float,
+    gradient_axis: bool,
     seed: int,
     num_threads: int,
 ) -> tuple[npt.NDArray[np.float32], dict[str, float | bool]]: ...

@@ -34,6 +34,7 @@ class NglSettings:
     queries_per_point: float = _D["queries_per_point"]  # query pool size relative to N
     learning_rate: float = _D["learning_rate"]  # cosine-decayed to 5 %
     init_radius: float = _D["init_radius"]  # geometric initialisation: f starts as |x| - r
+    gradient_axis: bool = _D["gradient_axis"]  # True: raw gradient; False: PCA axis on its side
 
 
 DEFAULT_SETTINGS = NglSettings()

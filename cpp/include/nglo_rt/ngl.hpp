@@ -28,6 +28,10 @@ struct NGLO_API NglOptions {
   double queries_per_point = 1.0;  // size of the precomputed query pool, relative to N
   double learning_rate = 3e-3;     // decays by cosine to 5 % over the run
   double init_radius = 0.3;        // geometric initialisation: f starts as |x| - r
+  // What the normals' direction comes from: the field's gradient itself, or (default) the local
+  // multi-scale PCA axis, turned to the side the gradient points to. The field is smooth and
+  // coarse; the PCA axis is accurate where the surface is resolved (ablation in README.md).
+  bool gradient_axis = false;
   std::uint64_t seed = 0;
 };
 

@@ -2,6 +2,7 @@
 #pragma once
 
 #include <cstddef>
+#include <cstdint>
 
 #include "nglo_rt/export.h"
 #include "nglo_rt/knn.hpp"
@@ -12,5 +13,13 @@ namespace nglo {
 // included). Unoriented: the sign is only made deterministic (the component of largest magnitude
 // is positive). Points whose neighbourhood spans no plane (all coincident) get the +z axis.
 NGLO_API void pca_normals(const KnnIndex& index, std::size_t k, int num_threads, float* normals);
+
+// PCA normals at the scale that fits best: for each point, of the neighbourhood sizes `ks`
+// (ascending, each in [3, n]), the one with the smallest surface variation l0 / (l0 + l1 + l2)
+// (the flattest fit: small scales lose to noise, large ones to curvature and edges). Same sign
+// rule as pca_normals. `chosen` (optional, n entries) receives the index into ks used.
+NGLO_API void multiscale_pca_normals(const KnnIndex& index, const std::size_t* ks,
+                                     std::size_t n_scales, int num_threads, float* normals,
+                                     std::uint8_t* chosen = nullptr);
 
 }  // namespace nglo
