@@ -49,13 +49,9 @@ struct QueryPool {
   std::size_t size() const { return q.size() / 3; }
 };
 
-QueryPool make_pool(const KnnIndex& index, double scale, const NglOptions& o, int threads) {
+QueryPool make_pool(const KnnIndex& index, const std::vector<double>& sigma, double scale,
+                    const NglOptions& o, int threads) {
   const std::size_t n = index.size();
-  const std::size_t ks = std::min<std::size_t>(o.k_sigma + 1, n);  // +1: row starts with self
-  std::vector<double> sigma(n);
-  index.visit_self(ks, threads, [&](std::size_t i, const std::int64_t*, const float* d) {
-    sigma[i] = d[ks - 1];
-  });
   const std::size_t m = std::max<std::size_t>(1, std::llround(o.queries_per_point * n));
   std::vector<double> q(3 * m);
   const double* p = index.centred_points();
@@ -133,22 +129,25 @@ double outward_vote(const float* x, const float* normals, std::size_t n) {
   return agree / total;
 }
 
-// Replaces each unit gradient in `normals` by the multi-scale PCA axis on the gradient's side.
-void orient_axes_by_field(const KnnIndex& index, int threads, float* normals) {
+// One self-kNN pass for both per-point inputs: the jitter sigma (distance to the k_sigma-th
+// neighbour) and the multi-scale PCA axis (k in {16, 32, 64, 128}, capped at n).
+void sigma_and_axes(const KnnIndex& index, const NglOptions& o, int threads,
+                    std::vector<double>& sigma, std::vector<float>& axis) {
   const std::size_t n = index.size();
   static const std::size_t scales[] = {16, 32, 64, 128};
   std::size_t ks[4], count = 0;
   for (std::size_t k : scales)
     if (k <= n) ks[count++] = k;
   if (count == 0) ks[count++] = std::max<std::size_t>(3, n);
-  std::vector<float> axis(3 * n);
-  multiscale_pca_normals(index, ks, count, threads, axis.data());
-  for (std::size_t i = 0; i < n; ++i) {
-    const float* a = &axis[3 * i];
-    float* g = normals + 3 * i;
-    const float sign = a[0] * g[0] + a[1] * g[1] + a[2] * g[2] < 0 ? -1.0f : 1.0f;
-    for (int d = 0; d < 3; ++d) g[d] = sign * a[d];
-  }
+  const std::size_t k_sigma = std::min<std::size_t>(o.k_sigma + 1, n);  // +1: row starts with self
+  const std::size_t k = std::max(k_sigma, ks[count - 1]);
+  sigma.resize(n);
+  axis.resize(3 * n);
+  const double* xyz = index.centred_points();
+  index.visit_self(k, threads, [&](std::size_t i, const std::int64_t* nb, const float* d) {
+    sigma[i] = d[k_sigma - 1];
+    multiscale_axis(xyz, i, nb, ks, count, &axis[3 * i]);
+  });
 }
 
 }  // namespace
@@ -161,7 +160,10 @@ NglReport ngl_normals(const double* points, std::size_t n, const NglOptions& o, 
   check(o, n);
   double scale = 1;
   const std::vector<float> x = normalised(index, &scale);
-  const QueryPool pool = make_pool(index, scale, o, threads);
+  std::vector<double> sigma;
+  std::vector<float> axis;
+  sigma_and_axes(index, o, threads, sigma, axis);
+  const QueryPool pool = make_pool(index, sigma, scale, o, threads);
 
   const detail::MlpLayout layout(o.shape);
   std::vector<float> params = mlp_initial_parameters(o.shape, o.init_radius, o.seed);
@@ -224,7 +226,14 @@ NglReport ngl_normals(const double* points, std::size_t n, const NglOptions& o, 
     for (int d = 0; d < 3; ++d)
       normals[3 * i + d] = len > 0 ? static_cast<float>(gi[d] / len) : (d == 2 ? 1.0f : 0.0f);
   }
-  if (!o.gradient_axis) orient_axes_by_field(index, threads, normals);
+  if (!o.gradient_axis) {  // the PCA axis, on the side the gradient points to
+    for (std::size_t i = 0; i < n; ++i) {
+      const float* a = &axis[3 * i];
+      float* v = normals + 3 * i;
+      const float sign = a[0] * v[0] + a[1] * v[1] + a[2] * v[2] < 0 ? -1.0f : 1.0f;
+      for (int d = 0; d < 3; ++d) v[d] = sign * a[d];
+    }
+  }
   const double vote = outward_vote(x.data(), normals, n);
   report.flipped = vote < 0.5;
   report.outward_vote = report.flipped ? 1.0 - vote : vote;

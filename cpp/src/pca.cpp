@@ -31,44 +31,56 @@ double axis_of(double c[3][3], float* out) {
 
 }  // namespace
 
-void multiscale_pca_normals(const KnnIndex& index, const std::size_t* ks, std::size_t n_scales,
-                            int num_threads, float* normals, std::uint8_t* chosen) {
-  if (normals == nullptr || ks == nullptr) throw std::invalid_argument("null pointer");
-  if (n_scales == 0 || n_scales > 255) throw std::invalid_argument("need 1 to 255 scales");
+void multiscale_axis(const double* xyz, std::size_t i, const std::int64_t* nb,
+                     const std::size_t* ks, std::size_t n_scales, float* normal,
+                     std::uint8_t* chosen) {
+  // Prefix sums of x and x x^T, relative to the query point (keeps the sums well conditioned).
+  const double* o = xyz + 3 * i;
+  double s1[3] = {0, 0, 0}, s2[3][3] = {{0, 0, 0}, {0, 0, 0}, {0, 0, 0}};
+  double best = 1e300;
+  std::size_t j = 0;
   for (std::size_t s = 0; s < n_scales; ++s) {
-    if (ks[s] < 3 || ks[s] > index.size() || (s > 0 && ks[s] <= ks[s - 1]))
-      throw std::invalid_argument("scales must ascend, each in [3, n]");
-  }
-  const std::size_t kmax = ks[n_scales - 1];
-  const double* xyz = index.centred_points();
-  index.visit_self(kmax, num_threads, [&](std::size_t i, const std::int64_t* nb, const float*) {
-    // Prefix sums of x and x x^T, relative to the query point (keeps the sums well conditioned).
-    const double* o = xyz + 3 * i;
-    double s1[3] = {0, 0, 0}, s2[3][3] = {{0, 0, 0}, {0, 0, 0}, {0, 0, 0}};
-    double best = 1e300;
-    std::size_t j = 0;
-    for (std::size_t s = 0; s < n_scales; ++s) {
-      for (; j < ks[s]; ++j) {
-        double u[3];
-        for (int d = 0; d < 3; ++d) u[d] = xyz[3 * nb[j] + d] - o[d];
-        for (int r = 0; r < 3; ++r) {
-          s1[r] += u[r];
-          for (int c = r; c < 3; ++c) s2[r][c] += u[r] * u[c];
-        }
-      }
-      const double k = static_cast<double>(ks[s]);
-      double c[3][3];
-      for (int r = 0; r < 3; ++r)
-        for (int q = r; q < 3; ++q) c[r][q] = c[q][r] = s2[r][q] - s1[r] * s1[q] / k;
-      float cand[3];
-      const double variation = axis_of(c, cand);
-      if (variation < best) {
-        best = variation;
-        std::copy(cand, cand + 3, normals + 3 * i);
-        if (chosen) chosen[i] = static_cast<std::uint8_t>(s);
+    for (; j < ks[s]; ++j) {
+      double u[3];
+      for (int d = 0; d < 3; ++d) u[d] = xyz[3 * nb[j] + d] - o[d];
+      for (int r = 0; r < 3; ++r) {
+        s1[r] += u[r];
+        for (int c = r; c < 3; ++c) s2[r][c] += u[r] * u[c];
       }
     }
-  });
+    const double k = static_cast<double>(ks[s]);
+    double c[3][3];
+    for (int r = 0; r < 3; ++r)
+      for (int q = r; q < 3; ++q) c[r][q] = c[q][r] = s2[r][q] - s1[r] * s1[q] / k;
+    float cand[3];
+    const double variation = axis_of(c, cand);
+    if (variation < best) {
+      best = variation;
+      std::copy(cand, cand + 3, normal);
+      if (chosen) *chosen = static_cast<std::uint8_t>(s);
+    }
+  }
+}
+
+void check_scales(const std::size_t* ks, std::size_t n_scales, std::size_t n) {
+  if (ks == nullptr) throw std::invalid_argument("null pointer");
+  if (n_scales == 0 || n_scales > 255) throw std::invalid_argument("need 1 to 255 scales");
+  for (std::size_t s = 0; s < n_scales; ++s) {
+    if (ks[s] < 3 || ks[s] > n || (s > 0 && ks[s] <= ks[s - 1]))
+      throw std::invalid_argument("scales must ascend, each in [3, n]");
+  }
+}
+
+void multiscale_pca_normals(const KnnIndex& index, const std::size_t* ks, std::size_t n_scales,
+                            int num_threads, float* normals, std::uint8_t* chosen) {
+  if (normals == nullptr) throw std::invalid_argument("null pointer");
+  check_scales(ks, n_scales, index.size());
+  const double* xyz = index.centred_points();
+  index.visit_self(ks[n_scales - 1], num_threads,
+                   [&](std::size_t i, const std::int64_t* nb, const float*) {
+                     multiscale_axis(xyz, i, nb, ks, n_scales, normals + 3 * i,
+                                     chosen ? chosen + i : nullptr);
+                   });
 }
 
 void pca_normals(const KnnIndex& index, std::size_t k, int num_threads, float* normals) {

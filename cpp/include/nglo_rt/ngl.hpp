@@ -21,8 +21,8 @@ struct NGLO_API MlpShape {
 // none of these depends on the input's units.
 struct NGLO_API NglOptions {
   MlpShape shape;
-  int steps = 600;           // Adam steps
-  int batch = 2048;          // queries per step
+  int steps = 1200;          // Adam steps
+  int batch = 1024;          // queries per step
   int k_target = 64;         // neighbours averaged into each query's target vector
   int k_sigma = 50;          // query jitter sigma = distance to this neighbour
   double queries_per_point = 1.0;  // size of the precomputed query pool, relative to N

@@ -22,4 +22,11 @@ NGLO_API void multiscale_pca_normals(const KnnIndex& index, const std::size_t* k
                                      std::size_t n_scales, int num_threads, float* normals,
                                      std::uint8_t* chosen = nullptr);
 
+// One row of multiscale_pca_normals, for callers that already hold point i's neighbours `nb`
+// (ascending, at least ks[n_scales - 1] of them; xyz as KnnIndex::centred_points()).
+NGLO_API void multiscale_axis(const double* xyz, std::size_t i, const std::int64_t* nb,
+                              const std::size_t* ks, std::size_t n_scales, float* normal,
+                              std::uint8_t* chosen = nullptr);
+NGLO_API void check_scales(const std::size_t* ks, std::size_t n_scales, std::size_t n);
+
 }  // namespace nglo
