@@ -14,11 +14,137 @@ def main(argv: Sequence[str] | None = None) -> int:
     k.add_argument("--points", type=int, default=100_000)
     k.add_argument("--threads", type=int, default=2)
     k.add_argument("--repeats", type=int, default=3)
+    _add_normals_parser(sub)
     args = p.parse_args(argv)
     if args.which == "knn":
         from .knn_bench import run
 
         print(run(n=args.points, threads=args.threads, repeats=args.repeats))
+    elif args.which == "normals":
+        return _run_normals(args)
+    return 0
+
+
+def _int_list(text: str) -> list[int]:
+    try:
+        return [int(t) for t in text.replace(",", " ").split()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected integers separated by commas, got {text!r}") from None
+
+
+def _add_normals_parser(sub) -> None:
+    from .methods import (
+        DEFAULT_JET_K, DEFAULT_MST_K_ORIENTS, DEFAULT_MST_TIMEOUT, DEFAULT_PCA_KS, DEFAULT_PEER_K,
+    )
+    from .runner import (
+        DEFAULT_TIMEOUT, QUICK_CATEGORIES, QUICK_POINTS, QUICK_SHAPES, REDUCED_CATEGORIES, REDUCED_SHAPES,
+    )
+
+    n = sub.add_parser(
+        "normals",
+        help="normal-estimation accuracy, time and memory of nglo_rt beside installed peers",
+        description=(
+            "Run every method (nglo_rt PCA at several k, nglo_rt.estimate when present, and the "
+            "installed peers: Open3D, CGAL, pymeshlab, point-cloud-utils) on every benchmark cloud, "
+            "each method in its own worker process with a per-cloud timeout. Writes table.md "
+            "(also printed), results.json (every per-cloud number), pgp.png, pgp_u.png and "
+            "errors.png to --out (and records.jsonl, each record as it comes, and logs/). The "
+            "default run is the full protocol, all 20 shapes x 6 categories at 100k points: about "
+            "2 hours on 2 idle cores (Open3D's three MST rows take over half of it, timeouts "
+            "included); --reduced took 33 minutes on a shared 2-core machine, --quick takes a "
+            "few minutes."
+        ),
+    )
+    n.add_argument("--shapes", nargs="+", metavar="SHAPE",
+                   help="shape names (default: every benchmark shape; see --list)")
+    n.add_argument("--categories", nargs="+", metavar="CAT", help="categories (default: all six)")
+    n.add_argument("--methods", nargs="+", metavar="SUBSTR",
+                   help="keep only methods whose name contains one of these (case-insensitive)")
+    n.add_argument("--points", type=int, default=None,
+                   help=f"points per cloud (default 100000; {QUICK_POINTS} with --quick)")
+    n.add_argument("--eval-points", type=int, default=5000, help="evaluation points per cloud (default 5000)")
+    n.add_argument("--threads", type=int, default=2,
+                   help="threads per method, also OMP_NUM_THREADS etc. of its worker (default 2)")
+    n.add_argument("--timeout", type=float, default=None,
+                   help=f"seconds per method and cloud (default {DEFAULT_TIMEOUT:g}; 30 with --quick)")
+    n.add_argument("--mst-timeout", type=float, default=DEFAULT_MST_TIMEOUT,
+                   help=f"seconds per cloud for the Open3D PCA+MST rows (default {DEFAULT_MST_TIMEOUT:g}): "
+                        "Open3D's Delaunay-based MST takes 30 to 800+ s on noise-free clouds with planar "
+                        "or cylindrical parts, against 4-10 s per 100k points elsewhere")
+    n.add_argument("--out", default="bench_out",
+                   help="output folder (default bench_out, under the current directory)")
+    subset = n.add_mutually_exclusive_group()
+    subset.add_argument("--reduced", action="store_true",
+                        help=f"shapes {', '.join(REDUCED_SHAPES)} (meshes replaced by procedural shapes "
+                             f"when absent), categories {', '.join(REDUCED_CATEGORIES)}, 100000 points")
+    subset.add_argument("--quick", action="store_true",
+                   help=f"smoke run: shapes {', '.join(QUICK_SHAPES)} (meshes replaced by procedural "
+                        f"shapes when absent), categories {', '.join(QUICK_CATEGORIES)}, "
+                        f"{QUICK_POINTS} points")
+    n.add_argument("--pca-k", type=_int_list, default=list(DEFAULT_PCA_KS), metavar="K,K,...",
+                   help="neighbourhood sizes of the nglo_rt PCA rows "
+                        f"(default {','.join(map(str, DEFAULT_PCA_KS))})")
+    n.add_argument("--peer-k", type=int, default=DEFAULT_PEER_K,
+                   help=f"neighbourhood size of Open3D PCA, pcu PCA and MeshLab (default {DEFAULT_PEER_K})")
+    n.add_argument("--mst-k", type=_int_list, default=list(DEFAULT_MST_K_ORIENTS), metavar="K,K,...",
+                   help="k_orient values of the Open3D PCA+MST rows "
+                        f"(default {','.join(map(str, DEFAULT_MST_K_ORIENTS))})")
+    n.add_argument("--jet-k", type=int, default=DEFAULT_JET_K,
+                   help=f"k of CGAL jet fitting and MST (default {DEFAULT_JET_K})")
+    n.add_argument("--extra-method", action="append", default=[], metavar="NAME=TARGET",
+                   help="add a method: TARGET is module:function or path/file.py:function of "
+                        "f(points, threads) -> (N,3) normals (repeatable)")
+    n.add_argument("--seed", type=int, default=0, help="cloud generation seed (default 0)")
+    n.add_argument("--list", action="store_true", help="list shapes and methods, then exit")
+    n.add_argument("--quiet", action="store_true", help="no per-cloud progress lines on stderr")
+
+
+def _run_normals(args) -> int:
+    from pathlib import Path
+
+    from .datasets import CATEGORIES
+    from .methods import Method, default_methods, select_methods
+    from .report import markdown_report, write_outputs
+    from .runner import (
+        DEFAULT_TIMEOUT, QUICK_CATEGORIES, QUICK_POINTS, REDUCED_CATEGORIES, resolve_shapes, run_benchmark,
+    )
+
+    methods = default_methods(pca_ks=args.pca_k, peer_k=args.peer_k, mst_k_orients=args.mst_k,
+                              jet_k=args.jet_k, mst_timeout=args.mst_timeout)
+    for spec in args.extra_method:
+        name, sep, target = spec.partition("=")
+        if not sep or not name or not target:
+            print(f"--extra-method expects NAME=TARGET, got {spec!r}", file=sys.stderr)
+            return 2
+        methods.append(Method(name, target))
+    methods = select_methods(methods, args.methods)
+    subset = "quick" if args.quick else "reduced" if args.reduced else "full"
+    shapes = resolve_shapes(args.shapes, subset=subset)
+    default_categories = {"quick": QUICK_CATEGORIES, "reduced": REDUCED_CATEGORIES, "full": CATEGORIES}
+    categories = list(args.categories or default_categories[subset])
+    points = args.points or (QUICK_POINTS if args.quick else 100_000)
+    timeout = args.timeout or (30.0 if args.quick else DEFAULT_TIMEOUT)
+    if args.list:
+        print("shapes:", " ".join(shapes))
+        print("categories:", " ".join(categories))
+        print("methods:")
+        for m in methods:
+            print(f"  {m.name}  ({m.target} {m.params})")
+        return 0
+    if not methods:
+        print("no method matches --methods", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    print(f"nglo-rt bench normals: {len(shapes)} shapes x {len(categories)} categories, {points} points, "
+          f"{len(methods)} methods, {args.threads} threads, timeout {timeout:g} s -> {out}/",
+          file=sys.stderr, flush=True)
+    result = run_benchmark(shapes=shapes, categories=categories, methods=methods, n_points=points,
+                           n_eval=args.eval_points, threads=args.threads, timeout=timeout,
+                           seed=args.seed, log_dir=out / "logs", progress_path=out / "records.jsonl",
+                           quiet=args.quiet)
+    paths = write_outputs(result, out)
+    print(markdown_report(result))
+    print("wrote " + ", ".join(str(p) for p in paths.values()), file=sys.stderr)
     return 0
 
 

@@ -82,7 +82,8 @@ QUICK_FALLBACK_SHAPES = ("donut", "star_prism")
 QUICK_CATEGORIES = ("no_noise", "noise_med")
 QUICK_POINTS = 20_000
 #: ``--reduced``: eight shapes (four meshes, four procedural) x three categories at the full 100k
-#: points, about 35 minutes on 2 cores (the full protocol takes about 2 hours, mostly Open3D's MST).
+#: points, 33 minutes on 2 shared cores (the full protocol takes about 2 hours, over half of it
+#: Open3D's MST rows and their timeouts).
 REDUCED_SHAPES = ("cow-low-resolution", "fertility", "hand_closed", "nut",
                   "sphere", "rounded_box", "star_prism", "wavy_sheet")
 REDUCED_FALLBACK_SHAPES = ("donut", "cone", "pipe", "icosahedron")
