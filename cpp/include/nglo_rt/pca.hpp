@@ -16,8 +16,9 @@ NGLO_API void pca_normals(const KnnIndex& index, std::size_t k, int num_threads,
 
 // PCA normals at the scale that fits best: for each point, of the neighbourhood sizes `ks`
 // (ascending, each in [3, n]), the one with the smallest surface variation l0 / (l0 + l1 + l2)
-// (the flattest fit: small scales lose to noise, large ones to curvature and edges). Same sign
-// rule as pca_normals. `chosen` (optional, n entries) receives the index into ks used.
+// times 2^(number of larger scales): a smaller scale must be twice as flat per step down to win,
+// since small neighbourhoods look flat by chance under noise, large ones lose to curvature and
+// edges. Same sign rule as pca_normals. `chosen` (optional, n entries) receives the scale used.
 NGLO_API void multiscale_pca_normals(const KnnIndex& index, const std::size_t* ks,
                                      std::size_t n_scales, int num_threads, float* normals,
                                      std::uint8_t* chosen = nullptr);

@@ -15,6 +15,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     k.add_argument("--threads", type=int, default=2)
     k.add_argument("--repeats", type=int, default=3)
     _add_normals_parser(sub)
+    a = sub.add_parser("ngl-ablation", help="NGL fit settings varied one at a time (Markdown table)")
+    a.add_argument("--points", type=int, default=100_000)
+    a.add_argument("--threads", type=int, default=2)
+    a.add_argument("--shapes", nargs="+", default=None, help="default: fertility fox box_union star_prism")
+    a.add_argument("--categories", nargs="+", default=None,
+                   help="default: no_noise noise_med density_stripe")
+    a.add_argument("--variants", nargs="+", default=None, help="labels to run (default: all)")
     args = p.parse_args(argv)
     if args.which == "knn":
         from .knn_bench import run
@@ -22,6 +29,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(run(n=args.points, threads=args.threads, repeats=args.repeats))
     elif args.which == "normals":
         return _run_normals(args)
+    elif args.which == "ngl-ablation":
+        from . import ngl_ablation
+
+        print(ngl_ablation.run(
+            shapes=args.shapes or ngl_ablation.SHAPES,
+            categories=args.categories or ngl_ablation.CATEGORIES,
+            variants=args.variants, n_points=args.points, threads=args.threads,
+        ))
     return 0
 
 
