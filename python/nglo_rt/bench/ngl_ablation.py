@@ -23,7 +23,7 @@ VARIANTS: tuple[tuple[str, dict], ...] = (
     ("300 steps x 1024", {"steps": 300}),
     ("width 32", {"width": 32}),
     ("depth 4", {"depth": 4}),
-    ("k_target 32", {"k_target": 32}),
+    ("k_target 64 (paper)", {"k_target": 64}),
     ("k_sigma 25", {"k_sigma": 25}),
     ("init radius 0.1", {"init_radius": 0.1}),
 )
