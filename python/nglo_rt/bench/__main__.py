@@ -22,6 +22,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     a.add_argument("--categories", nargs="+", default=None,
                    help="default: no_noise noise_med density_stripe")
     a.add_argument("--variants", nargs="+", default=None, help="labels to run (default: all)")
+    w = sub.add_parser("outward", help="share of outward NGL normals on closed no-noise shapes")
+    w.add_argument("--points", type=int, default=100_000)
+    w.add_argument("--threads", type=int, default=2)
     args = p.parse_args(argv)
     if args.which == "knn":
         from .knn_bench import run
@@ -29,6 +32,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(run(n=args.points, threads=args.threads, repeats=args.repeats))
     elif args.which == "normals":
         return _run_normals(args)
+    elif args.which == "outward":
+        from . import outward
+
+        print(outward.run(n_points=args.points, threads=args.threads))
     elif args.which == "ngl-ablation":
         from . import ngl_ablation
 
