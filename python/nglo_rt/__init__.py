@@ -1,7 +1,8 @@
 """nglo_rt: fast CPU oriented point-cloud normals (NGLO).
 
-Public API: :func:`estimate` (oriented normals), :func:`knn`, :func:`pca_normals`. The compiled core is also a C/C++ shared library; run
-``python -m nglo_rt --cmake-dir`` for the directory to give CMake's ``find_package(nglo_rt)``.
+Public API: :func:`estimate` (oriented normals), :func:`knn`, :func:`pca_normals`. The compiled
+core is also a C/C++ shared library; ``python -m nglo_rt --cmake-dir`` prints the directory to
+give CMake's ``find_package(nglo_rt)``.
 """
 
 from __future__ import annotations
