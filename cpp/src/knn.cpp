@@ -40,13 +40,11 @@ struct PointArray {
 using Tree = nanoflann::KDTreeSingleIndexAdaptor<nanoflann::L2_Simple_Adaptor<double, PointArray>,
                                                  PointArray, 3, std::size_t>;
 
-// Collects the k best candidates ordered by (squared distance, key), where key is the point index,
-// or -1 for the query point itself in a self query so that it always comes first. Candidates go
-// into an unsorted buffer of up to 2k entries that is cut back to the best k with nth_element when
-// full: O(1) amortised per candidate, which matters for large k (a heap costs O(log k) each).
-// worstDist() is one ulp above the current k-th distance so that nanoflann still offers
+// What both result sets share: candidates are ordered by (squared distance, key), where key is
+// the point index, or -1 for the query point itself in a self query so that it always comes
+// first. worstDist() is one ulp above the current k-th distance so that nanoflann still offers
 // candidates tied with it; addPoint() then decides ties by key, independent of traversal order.
-class OrderedKnnResult {
+class KnnResultBase {
  public:
   struct Entry {
     double d2;
@@ -54,33 +52,56 @@ class OrderedKnnResult {
     bool operator<(const Entry& o) const { return d2 < o.d2 || (d2 == o.d2 && key < o.key); }
   };
 
-  OrderedKnnResult(std::vector<Entry>& buffer, std::size_t k, std::int64_t self)
+  bool full() const { return buf_.size() >= k_; }
+  double worstDist() const { return bound_; }
+
+ protected:
+  KnnResultBase(std::vector<Entry>& buffer, std::size_t k, std::int64_t self)
       : buf_(buffer), k_(k), self_(self) {
     buf_.clear();
   }
 
-  bool full() const { return buf_.size() >= k_; }
+  Entry entry(double d2, std::size_t index) const {
+    const auto i = static_cast<std::int64_t>(index);
+    return {d2, i == self_ ? -1 : i};
+  }
 
-  double worstDist() const { return bound_; }
+  void set_kth(double d2) { bound_ = std::nextafter(d2, std::numeric_limits<double>::infinity()); }
+
+  // Writes the buffer (already sorted, at most k entries) as a row; empties it.
+  void write_row(std::int64_t* indices, float* distances) {
+    for (std::size_t j = 0; j < buf_.size(); ++j) {
+      indices[j] = buf_[j].key < 0 ? self_ : buf_[j].key;
+      distances[j] = static_cast<float>(std::sqrt(buf_[j].d2));
+    }
+    buf_.clear();
+  }
+
+  std::vector<Entry>& buf_;
+  std::size_t k_;
+  std::int64_t self_;
+  double bound_ = std::numeric_limits<double>::infinity();
+};
+
+// For large k: an unsorted buffer of up to 2k entries, cut back to the best k with nth_element
+// when full. O(1) amortised per candidate (a heap costs O(log k) each).
+class OrderedKnnResult : public KnnResultBase {
+ public:
+  OrderedKnnResult(std::vector<Entry>& buffer, std::size_t k, std::int64_t self)
+      : KnnResultBase(buffer, k, self) {}
 
   bool addPoint(double d2, std::size_t index) {
-    const auto i = static_cast<std::int64_t>(index);
-    const Entry e{d2, i == self_ ? -1 : i};
+    const Entry e = entry(d2, index);
     if (have_kth_ && !(e < kth_)) return true;
     buf_.push_back(e);
     if (buf_.size() == 2 * k_ || (!have_kth_ && buf_.size() == k_)) cut();
     return true;  // never stop the search early
   }
 
-  // Writes the best k ascending (row of k indices and distances); empties the buffer.
   void write(std::int64_t* indices, float* distances) {
     if (buf_.size() > k_) cut();
     std::sort(buf_.begin(), buf_.end());
-    for (std::size_t j = 0; j < buf_.size(); ++j) {
-      indices[j] = buf_[j].key < 0 ? self_ : buf_[j].key;
-      distances[j] = static_cast<float>(std::sqrt(buf_[j].d2));
-    }
-    buf_.clear();
+    write_row(indices, distances);
   }
 
  private:
@@ -89,35 +110,22 @@ class OrderedKnnResult {
     buf_.resize(k_);
     kth_ = buf_[k_ - 1];
     have_kth_ = true;
-    bound_ = std::nextafter(kth_.d2, std::numeric_limits<double>::infinity());
+    set_kth(kth_.d2);
   }
 
-  std::vector<Entry>& buf_;
-  std::size_t k_;
-  std::int64_t self_;
   Entry kth_{0.0, 0};
   bool have_kth_ = false;
-  double bound_ = std::numeric_limits<double>::infinity();
 };
 
-// The same contract for small k, kept as a sorted array with insertion: cheaper than the buffer
-// when k is a few dozen (most candidates are rejected by one comparison with the last entry).
-class SortedKnnResult {
+// For small k: a sorted array with insertion, cheaper than the buffer when k is a few dozen
+// (most candidates are rejected by one comparison with the last entry).
+class SortedKnnResult : public KnnResultBase {
  public:
-  using Entry = OrderedKnnResult::Entry;
-
   SortedKnnResult(std::vector<Entry>& buffer, std::size_t k, std::int64_t self)
-      : buf_(buffer), k_(k), self_(self) {
-    buf_.clear();
-  }
-
-  bool full() const { return buf_.size() >= k_; }
-
-  double worstDist() const { return bound_; }
+      : KnnResultBase(buffer, k, self) {}
 
   bool addPoint(double d2, std::size_t index) {
-    const auto i = static_cast<std::int64_t>(index);
-    const Entry e{d2, i == self_ ? -1 : i};
+    const Entry e = entry(d2, index);
     if (buf_.size() == k_) {
       if (!(e < buf_.back())) return true;
       buf_.pop_back();
@@ -126,24 +134,11 @@ class SortedKnnResult {
     buf_.push_back(e);
     for (; j > 0 && e < buf_[j - 1]; --j) buf_[j] = buf_[j - 1];
     buf_[j] = e;
-    if (buf_.size() == k_)
-      bound_ = std::nextafter(buf_.back().d2, std::numeric_limits<double>::infinity());
+    if (buf_.size() == k_) set_kth(buf_.back().d2);
     return true;
   }
 
-  void write(std::int64_t* indices, float* distances) {
-    for (std::size_t j = 0; j < buf_.size(); ++j) {
-      indices[j] = buf_[j].key < 0 ? self_ : buf_[j].key;
-      distances[j] = static_cast<float>(std::sqrt(buf_[j].d2));
-    }
-    buf_.clear();
-  }
-
- private:
-  std::vector<Entry>& buf_;
-  std::size_t k_;
-  std::int64_t self_;
-  double bound_ = std::numeric_limits<double>::infinity();
+  void write(std::int64_t* indices, float* distances) { write_row(indices, distances); }
 };
 
 // Below this k the sorted array wins; above it the cut-back buffer does (measured, 100k points).
@@ -211,7 +206,7 @@ struct KnnIndex::Impl {
            QueryAt&& query_at, bool self_query, Out&& out) const {
     detail::parallel_for(m, kQueryBlock, resolve_threads(num_threads), [&](std::size_t b,
                                                                             std::size_t e) {
-      std::vector<OrderedKnnResult::Entry> buffer;
+      std::vector<KnnResultBase::Entry> buffer;
       buffer.reserve(2 * k);
       std::vector<std::int64_t> row_idx;
       std::vector<float> row_dist;
@@ -232,7 +227,7 @@ struct KnnIndex::Impl {
   }
 
   template <class Result>
-  void search(std::vector<OrderedKnnResult::Entry>& buffer, std::size_t k, std::int64_t self,
+  void search(std::vector<KnnResultBase::Entry>& buffer, std::size_t k, std::int64_t self,
               const double* p, std::int64_t* indices, float* distances) const {
     Result result(buffer, k, self);
     tree.findNeighbors(result, p, nanoflann::SearchParams());
