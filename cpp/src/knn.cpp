@@ -52,14 +52,15 @@ class KnnResultBase {
     bool operator<(const Entry& o) const { return d2 < o.d2 || (d2 == o.d2 && key < o.key); }
   };
 
-  bool full() const { return buf_.size() >= k_; }
-  double worstDist() const { return bound_; }
-
- protected:
   KnnResultBase(std::vector<Entry>& buffer, std::size_t k, std::int64_t self)
       : buf_(buffer), k_(k), self_(self) {
     buf_.clear();
   }
+
+  bool full() const { return buf_.size() >= k_; }
+  double worstDist() const { return bound_; }
+
+ protected:
 
   Entry entry(double d2, std::size_t index) const {
     const auto i = static_cast<std::int64_t>(index);
@@ -87,8 +88,7 @@ class KnnResultBase {
 // when full. O(1) amortised per candidate (a heap costs O(log k) each).
 class OrderedKnnResult : public KnnResultBase {
  public:
-  OrderedKnnResult(std::vector<Entry>& buffer, std::size_t k, std::int64_t self)
-      : KnnResultBase(buffer, k, self) {}
+  using KnnResultBase::KnnResultBase;
 
   bool addPoint(double d2, std::size_t index) {
     const Entry e = entry(d2, index);
@@ -121,8 +121,7 @@ class OrderedKnnResult : public KnnResultBase {
 // (most candidates are rejected by one comparison with the last entry).
 class SortedKnnResult : public KnnResultBase {
  public:
-  SortedKnnResult(std::vector<Entry>& buffer, std::size_t k, std::int64_t self)
-      : KnnResultBase(buffer, k, self) {}
+  using KnnResultBase::KnnResultBase;
 
   bool addPoint(double d2, std::size_t index) {
     const Entry e = entry(d2, index);
