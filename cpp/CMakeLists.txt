@@ -26,6 +26,7 @@ add_library(nglo_rt SHARED
   src/pca.cpp
   src/mlp.cpp
   src/ngl.cpp
+  src/patch.cpp
 )
 add_library(nglo_rt::nglo_rt ALIAS nglo_rt)
 target_include_directories(nglo_rt

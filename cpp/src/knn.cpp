@@ -198,11 +198,12 @@ struct KnnIndex::Impl {
     }
   }
 
-  // Runs queries order[0..m) (or 0..m), query_at(i, p) giving query i already centred;
-  // self_query: the queries are the cloud. Row i goes to out(i, buffer) -> (indices, distances).
-  template <class QueryAt, class Out>
+  // Runs queries order[0..m) (or 0..m), query_at(i, p) giving query i already centred and
+  // self_of(i) the cloud point that query i is (listed first in its row), or -2 for none.
+  // Row i goes to out(i, buffer) -> (indices, distances).
+  template <class QueryAt, class SelfOf, class Out>
   void run(std::size_t m, std::size_t k, int num_threads, const std::size_t* order,
-           QueryAt&& query_at, bool self_query, Out&& out) const {
+           QueryAt&& query_at, SelfOf&& self_of, Out&& out) const {
     detail::parallel_for(m, kQueryBlock, resolve_threads(num_threads), [&](std::size_t b,
                                                                             std::size_t e) {
       std::vector<KnnResultBase::Entry> buffer;
@@ -213,7 +214,7 @@ struct KnnIndex::Impl {
       for (std::size_t s = b; s < e; ++s) {
         const std::size_t qi = order ? order[s] : s;
         query_at(qi, p);
-        const std::int64_t self = self_query ? static_cast<std::int64_t>(qi) : -2;
+        const std::int64_t self = self_of(qi);
         auto [ip, dp] = out(qi, row_idx, row_dist);
         if (k <= kSortedResultMaxK) {
           search<SortedKnnResult>(buffer, k, self, p, ip, dp);
@@ -235,6 +236,9 @@ struct KnnIndex::Impl {
 };
 
 namespace {
+
+std::int64_t self_is_query(std::size_t i) { return static_cast<std::int64_t>(i); }
+std::int64_t no_self(std::size_t) { return -2; }
 
 PointArray centred_copy(const double* points, std::size_t n, double centre[3]) {
   if (points == nullptr) throw std::invalid_argument("points is a null pointer");
@@ -281,7 +285,7 @@ void KnnIndex::query(const double* queries, std::size_t m, std::size_t k, int nu
   auto at = [&](std::size_t i, double* p) {
     for (int d = 0; d < 3; ++d) p[d] = queries[3 * i + d] - c[d];
   };
-  impl_->run(m, k, num_threads, nullptr, at, false, ArraySink{k, indices, distances});
+  impl_->run(m, k, num_threads, nullptr, at, no_self, ArraySink{k, indices, distances});
 }
 
 void KnnIndex::query_self(std::size_t k, int num_threads, std::int64_t* indices,
@@ -295,7 +299,7 @@ void KnnIndex::query_self(std::size_t k, int num_threads, std::int64_t* indices,
   };
   // Visiting queries in the tree's leaf order keeps neighbouring queries on the same cache lines.
   const std::vector<std::size_t>& order = impl_->tree.vAcc;
-  impl_->run(size(), k, num_threads, order.data(), at, true, ArraySink{k, indices, distances});
+  impl_->run(size(), k, num_threads, order.data(), at, self_is_query, ArraySink{k, indices, distances});
 }
 
 void KnnIndex::visit_self(std::size_t k, int num_threads, const RowVisitor& visit) const {
@@ -305,7 +309,7 @@ void KnnIndex::visit_self(std::size_t k, int num_threads, const RowVisitor& visi
     for (int d = 0; d < 3; ++d) p[d] = xyz[3 * i + d];
   };
   const std::vector<std::size_t>& order = impl_->tree.vAcc;
-  impl_->run(size(), k, num_threads, order.data(), at, true, VisitSink{k, visit});
+  impl_->run(size(), k, num_threads, order.data(), at, self_is_query, VisitSink{k, visit});
 }
 
 void KnnIndex::visit(const double* queries, std::size_t m, std::size_t k, int num_threads,
@@ -318,7 +322,26 @@ void KnnIndex::visit(const double* queries, std::size_t m, std::size_t k, int nu
   auto at = [&](std::size_t i, double* p) {
     for (int d = 0; d < 3; ++d) p[d] = queries[3 * i + d] - c[d];
   };
-  impl_->run(m, k, num_threads, nullptr, at, false, VisitSink{k, visit});
+  impl_->run(m, k, num_threads, nullptr, at, no_self, VisitSink{k, visit});
+}
+
+void KnnIndex::visit_rows(const std::int64_t* rows, std::size_t m, std::size_t k, int num_threads,
+                          const RowVisitor& visit) const {
+  impl_->check_k(k);
+  if (m == 0) return;
+  if (rows == nullptr) throw std::invalid_argument("null pointer passed to KnnIndex::visit_rows");
+  const std::size_t n = size();
+  for (std::size_t s = 0; s < m; ++s) {
+    if (rows[s] < 0 || static_cast<std::size_t>(rows[s]) >= n)
+      throw std::invalid_argument("rows[" + std::to_string(s) + "] = " + std::to_string(rows[s]) +
+                                  " is not a point index in [0, " + std::to_string(n) + ")");
+  }
+  const auto& xyz = impl_->cloud.xyz;
+  auto at = [&](std::size_t s, double* p) {
+    for (int d = 0; d < 3; ++d) p[d] = xyz[3 * rows[s] + d];
+  };
+  auto self_of = [&](std::size_t s) { return rows[s]; };
+  impl_->run(m, k, num_threads, nullptr, at, self_of, VisitSink{k, visit});
 }
 
 const double* KnnIndex::centred_points() const { return impl_->cloud.xyz.data(); }

@@ -11,6 +11,7 @@
 #include "nglo_rt/knn.hpp"
 #include "nglo_rt/nglo_rt.h"
 #include "nglo_rt/ngl.hpp"
+#include "nglo_rt/patch.hpp"
 #include "nglo_rt/pca.hpp"
 
 namespace py = pybind11;
@@ -107,6 +108,61 @@ PYBIND11_MODULE(_core, m) {
         return normals;
       },
       py::arg("index"), py::arg("k"), py::arg("num_threads"));
+
+  m.def(
+      "build_patches",
+      [](const nglo::KnnIndex& index, std::size_t m_, py::object rows, py::object sides,
+         int num_threads) {
+        using Rows = py::array_t<std::int64_t, py::array::c_style | py::array::forcecast>;
+        Rows r;
+        const std::int64_t* rp = nullptr;
+        std::size_t count = index.size();
+        if (!rows.is_none()) {
+          r = rows.cast<Rows>();
+          if (r.ndim() != 1) throw std::invalid_argument("rows must be one-dimensional");
+          rp = r.data();
+          count = static_cast<std::size_t>(r.shape(0));
+        }
+        Floats sd;
+        const float* sp = nullptr;
+        if (!sides.is_none()) {
+          sd = sides.cast<Floats>();
+          if (rows3(sd, "sides") != index.size())
+            throw std::invalid_argument("sides must have one row per indexed point");
+          sp = sd.data();
+        }
+        const auto c = static_cast<py::ssize_t>(count);
+        py::array_t<float> patches({c, static_cast<py::ssize_t>(m_), py::ssize_t{3}});
+        py::array_t<float> frames({c, py::ssize_t{3}, py::ssize_t{3}});
+        py::array_t<float> radii(c);
+        float* pp = patches.mutable_data();
+        float* fp = frames.mutable_data();
+        float* rr = radii.mutable_data();
+        {
+          py::gil_scoped_release release;
+          nglo::build_patches(index, m_, rp, count, sp, num_threads, pp, fp, rr);
+        }
+        return py::make_tuple(patches, frames, radii);
+      },
+      py::arg("index"), py::arg("m"), py::arg("rows"), py::arg("sides"), py::arg("num_threads"));
+
+  m.def(
+      "cap_candidates",
+      [](const Floats& directions, std::size_t K, double spread, std::uint64_t seed,
+         int num_threads) {
+        const std::size_t count = rows3(directions, "directions");
+        py::array_t<float> out({static_cast<py::ssize_t>(count), static_cast<py::ssize_t>(K),
+                                py::ssize_t{3}});
+        const float* dp = directions.data();
+        float* op = out.mutable_data();
+        {
+          py::gil_scoped_release release;
+          nglo::cap_candidates(dp, count, K, spread, seed, num_threads, op);
+        }
+        return out;
+      },
+      py::arg("directions"), py::arg("K"), py::arg("spread"), py::arg("seed"),
+      py::arg("num_threads"));
 
   {
     const nglo::NglOptions d;  // the defaults live in C++ only; Python reads them from here

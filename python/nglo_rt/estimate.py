@@ -1,12 +1,73 @@
-"""The one-call API: oriented normals for a point cloud."""
+"""The one-call API and the reusable estimator: oriented normals for point clouds."""
 
 from __future__ import annotations
 
-from typing import Any
+import threading
+from typing import Any, Iterable
 
 import numpy as np
 
-from .ngl import ngl_normals
+from . import _core
+from ._validate import as_count, as_points, resolve_threads
+from .ngl import MIN_POINTS, ngl_normals
+
+
+class NormalEstimator:
+    """Loads the GVO model once and serves many clouds (NGL, then GVO on every point).
+
+    Safe to call from several Python threads at once (the C++ core and onnxruntime sessions are
+    re-entrant and the estimator holds no per-call state); each call uses ``num_threads``.
+
+    Parameters
+    ----------
+    num_threads : int, optional
+        Threads for both the C++ core and onnxruntime; ``None`` uses every CPU available.
+    seed : int
+        Seeds the NGL fit and the candidate sampler. Same seed, input and thread count give the
+        same result.
+    refine : bool
+        ``False`` skips GVO and returns the NGL normals (no model is loaded).
+    """
+
+    def __init__(self, *, num_threads: int | None = None, seed: int = 0, refine: bool = True):
+        self.num_threads = resolve_threads(num_threads)
+        self.seed = as_count(seed, "seed", low=0, high=2**63 - 1)
+        self.refine = bool(refine)
+        self._refiner = None
+        if self.refine:
+            from .gvo import GvoRefiner
+
+            self._refiner = GvoRefiner(num_threads=self.num_threads)
+
+    def estimate(self, points: Any) -> np.ndarray:
+        """Unit outward normals ``(N, 3)`` float32 for ``points`` ``(N, 3)`` (any real dtype), in
+        input order."""
+        pts = as_points(points, "points")
+        min_points = max(MIN_POINTS, self._refiner.m if self._refiner else 0)
+        if pts.shape[0] < min_points:
+            raise ValueError(f"points: at least {min_points} points are needed, got {pts.shape[0]}")
+        coarse, _ = ngl_normals(pts, num_threads=self.num_threads, seed=self.seed)
+        if self._refiner is None:
+            return coarse
+        index = _core.KnnIndex(pts)
+        return self._refiner.refine(index, coarse, seed=self.seed)
+
+    def estimate_many(self, clouds: Iterable[Any]) -> list[np.ndarray]:
+        """``estimate`` for each cloud of an iterable, in order."""
+        return [self.estimate(c) for c in clouds]
+
+
+_cache: dict[tuple[int, int, bool], NormalEstimator] = {}
+_cache_lock = threading.Lock()
+
+
+def _estimator(num_threads: int | None, seed: int, refine: bool) -> NormalEstimator:
+    key = (resolve_threads(num_threads), as_count(seed, "seed", low=0, high=2**63 - 1), bool(refine))
+    with _cache_lock:
+        est = _cache.get(key)
+        if est is None:
+            est = _cache[key] = NormalEstimator(num_threads=key[0], seed=key[1], refine=key[2])
+        return est
 
 
 def estimate(
@@ -21,25 +82,23 @@ def estimate(
     Parameters
     ----------
     points : array_like, shape (N, 3), any real dtype
-        The cloud (N >= 16). Handled in float64 and normalised internally, so units and large
-        coordinate offsets do not matter.
+        The cloud (N >= 64 with ``refine``, else N >= 16). Handled in float64 and normalised
+        internally, so units and large coordinate offsets do not matter.
     refine : bool
-        ``True`` (default) adds the GVO refinement, which is not available in this release and
-        raises ``NotImplementedError``; ``False`` returns the NGL normals.
+        ``True`` (default): NGL's oriented normals refined by GVO on every point. ``False``: the
+        NGL normals alone (faster, coarser).
     num_threads : int, optional
-        Threads for the C++ core; ``None`` uses every CPU available to the process.
+        Threads for the C++ core and onnxruntime; ``None`` uses every CPU available.
     seed : int
-        Seeds the fit. The same seed and input give the same result for any thread count.
+        Seeds the fit and the candidate sampler. The same seed, input and thread count give the
+        same result.
 
     Returns
     -------
     ndarray, shape (N, 3), float32
         Unit normals in input order.
+
+    The model is loaded once per (num_threads, seed, refine) and reused; for many clouds,
+    :class:`NormalEstimator` makes that explicit.
     """
-    if refine:
-        raise NotImplementedError(
-            "GVO refinement is not available in this release yet; "
-            "call estimate(points, refine=False) for the NGL normals"
-        )
-    normals, _ = ngl_normals(points, num_threads=num_threads, seed=seed)
-    return normals
+    return _estimator(num_threads, seed, refine).estimate(points)

@@ -44,6 +44,11 @@ class NGLO_API KnnIndex {
   void visit(const double* queries, std::size_t m, std::size_t k, int num_threads,
              const RowVisitor& visit) const;
 
+  // Self queries of the listed points only (rows: m indices into the cloud; each listed first in
+  // its own row); `visit(s, ...)` gets the position s in `rows`, not the point index.
+  void visit_rows(const std::int64_t* rows, std::size_t m, std::size_t k, int num_threads,
+                  const RowVisitor& visit) const;
+
   // The indexed points, centred on `centre()` (n x 3, row-major).
   const double* centred_points() const;
   const double* centre() const;
