@@ -17,6 +17,18 @@ if(nanoflann_VERSION VERSION_GREATER_EQUAL 1.5)
 endif()
 find_package(Threads REQUIRED)
 
+# onnxruntime's C API headers, compile time only (the library is loaded at run time with dlopen,
+# see src/ort_runtime.hpp). Debian trixie's libonnxruntime-dev ships them; .ci/get-onnxruntime-headers
+# unpacks that package into build/deps/ on machines whose release lacks it.
+find_path(NGLO_RT_ORT_INCLUDE_DIR onnxruntime_c_api.h
+  HINTS ${PROJECT_SOURCE_DIR}/build/deps/onnxruntime/usr/include/onnxruntime
+  PATH_SUFFIXES onnxruntime)
+if(NOT NGLO_RT_ORT_INCLUDE_DIR)
+  message(FATAL_ERROR
+    "onnxruntime_c_api.h not found. Install Debian's libonnxruntime-dev (trixie and later), or run "
+    ".ci/get-onnxruntime-headers (unpacks it into build/deps/), or set NGLO_RT_ORT_INCLUDE_DIR.")
+endif()
+
 configure_file(include/nglo_rt/version.hpp.in
                ${CMAKE_CURRENT_BINARY_DIR}/generated/nglo_rt/version.hpp @ONLY)
 
@@ -27,6 +39,9 @@ add_library(nglo_rt SHARED
   src/mlp.cpp
   src/ngl.cpp
   src/patch.cpp
+  src/select.cpp
+  src/gvo.cpp
+  src/ort_runtime.cpp
 )
 add_library(nglo_rt::nglo_rt ALIAS nglo_rt)
 target_include_directories(nglo_rt
@@ -35,7 +50,8 @@ target_include_directories(nglo_rt
     $<BUILD_INTERFACE:${CMAKE_CURRENT_BINARY_DIR}/generated>
     $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>
   PRIVATE src)
-target_link_libraries(nglo_rt PRIVATE nanoflann::nanoflann Threads::Threads)
+target_include_directories(nglo_rt SYSTEM PRIVATE ${NGLO_RT_ORT_INCLUDE_DIR})
+target_link_libraries(nglo_rt PRIVATE nanoflann::nanoflann Threads::Threads ${CMAKE_DL_LIBS})
 target_compile_definitions(nglo_rt PRIVATE NGLO_RT_BUILDING)
 set_target_properties(nglo_rt PROPERTIES
   CXX_VISIBILITY_PRESET hidden

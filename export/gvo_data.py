@@ -30,11 +30,12 @@ class PatchSet:
         return PatchSet(self.patches[mask], self.normals[mask], self.cloud[mask], self.names)
 
 
-def cloud_patches(points: np.ndarray, normals: np.ndarray, rows: np.ndarray, m: int, threads: int):
+def cloud_patches(points: np.ndarray, normals: np.ndarray, rows: np.ndarray, ranks: np.ndarray,
+                  threads: int):
     """Patches of ``rows`` and their true normals in the patch frame."""
     index = _core.KnnIndex(np.ascontiguousarray(points, dtype=np.float64))
     sides = np.ascontiguousarray(normals, dtype=np.float32)
-    patches, frames, _ = _core.build_patches(index, m, rows, sides, threads)
+    patches, frames, _ = _core.build_patches(index, ranks, rows, sides, threads)
     local = np.einsum("pij,pj->pi", frames, normals[rows].astype(np.float32))
     local /= np.linalg.norm(local, axis=1, keepdims=True)
     return patches, local.astype(np.float32)
@@ -42,7 +43,7 @@ def cloud_patches(points: np.ndarray, normals: np.ndarray, rows: np.ndarray, m: 
 
 def build_patch_set(
     *,
-    m: int,
+    ranks: tuple[int, ...],
     per_cloud: int,
     n_points: int = 100_000,
     seed: int = 0,
@@ -61,7 +62,7 @@ def build_patch_set(
                                         mesh_dir=mesh_dir, split="train")
             rows = np.sort(rng.choice(cloud.n_points, size=min(per_cloud, cloud.n_points),
                                       replace=False)).astype(np.int64)
-            p, n = cloud_patches(cloud.points, cloud.normals, rows, m, threads)
+            p, n = cloud_patches(cloud.points, cloud.normals, rows, np.asarray(ranks, np.int64), threads)
             out_p.append(p)
             out_n.append(n)
             out_c.append(np.full(len(rows), len(names), np.int32))

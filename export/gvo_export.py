@@ -38,8 +38,8 @@ def export(net: GvoNet, out_dir: Path) -> tuple[Path, Path]:
         warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation notice
         torch.onnx.export(
             GvoEncoder(net), (torch.zeros(2, m, 3),), str(enc_path),
-            input_names=["patch"], output_names=["code"],
-            dynamic_axes={"patch": {0: "P"}, "code": {0: "P"}},
+            input_names=["patch"], output_names=["code", "scores"],
+            dynamic_axes={"patch": {0: "P"}, "code": {0: "P"}, "scores": {0: "P"}},
             opset_version=OPSET, do_constant_folding=True, dynamo=False)
         torch.onnx.export(
             GvoHead(net), (torch.zeros(2, h), torch.zeros(2, 4, 3)), str(head_path),
@@ -56,8 +56,7 @@ def main(argv=None) -> int:
     ap.add_argument("--candidates", type=int, default=None, help="runtime candidates per point")
     ap.add_argument("--spread-deg", type=float, default=None, help="runtime cap half-angle")
     args = ap.parse_args(argv)
-    from .gvo_train import INFER_K, INFER_SPREAD
-    import math
+    from nglo_rt import _core
 
     weights = Path(args.weights)
     net = load_net(weights)
@@ -66,10 +65,12 @@ def main(argv=None) -> int:
     record = json.loads(record_path.read_text()) if record_path.exists() else None
     card = {
         "model": "GVO-lite (nglo_rt), see README 'GVO design'",
-        "shape": net.shape.to_dict(),
-        "runtime": {"candidates": args.candidates or INFER_K,
-                    "spread_deg": args.spread_deg or round(math.degrees(INFER_SPREAD), 6),
-                    "selection": "least squares on cos(angle)"},
+        "shape": {**net.shape.to_dict(), "m": net.shape.m},
+        "runtime": {"candidates": args.candidates or _core.GVO_DEFAULTS["candidates"],
+                    "spread_deg": args.spread_deg or _core.GVO_DEFAULTS["spread_deg"],
+                    "score_power": _core.GVO_DEFAULTS["score_power"],
+                    "selection": "score-weighted plane, then least squares on cos(angle) of "
+                                 "candidates in a cap around it"},
         "files": {"encoder": enc.name, "head": head.name},
         "parameters": sum(p.numel() for p in net.parameters()),
         "onnx_opset": OPSET,

@@ -20,13 +20,19 @@ from torch import nn
 
 @dataclasses.dataclass(frozen=True)
 class GvoShape:
-    m: int = 64  # patch size (nearest neighbours, query point included)
+    near: int = 32  # patch: the nearest points (query included) ...
+    far: int = 32  # ... plus this many spread over ranks near .. reach - 1
+    reach: int = 192
     point: int = 32  # first per-point layer
-    feature: int = 64  # per-point feature width (second layer, context, code)
+    feature: int = 48  # per-point feature width (second layer, context, code)
     query: int = 32  # candidate-vector branch width
     head: int = 64  # first head layer (second: head // 2)
     distance_weights: bool = True  # w = sigmoid(b - a |p|) on the per-point features
     inlier_score: bool = True  # score-weighted final max-pool
+
+    @property
+    def m(self) -> int:
+        return self.near + self.far
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -78,14 +84,14 @@ class GvoNet(nn.Module):
 
 
 class GvoEncoder(nn.Module):
-    """The export view of ``GvoNet.encode`` (head input only)."""
+    """The export view of ``GvoNet.encode``: (head input, inlier scores)."""
 
     def __init__(self, net: GvoNet):
         super().__init__()
         self.net = net
 
-    def forward(self, patch: torch.Tensor) -> torch.Tensor:
-        return self.net.encode(patch)[0]
+    def forward(self, patch: torch.Tensor):
+        return self.net.encode(patch)
 
 
 class GvoHead(nn.Module):

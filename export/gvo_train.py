@@ -23,15 +23,19 @@ import numpy as np
 import torch
 
 from nglo_rt import _core
-from nglo_rt._select import argmin_candidate, solve_from_angles
+from nglo_rt._patches import patch_ranks
+from nglo_rt._select import argmin_candidate, solve_from_angles, weighted_plane_normals
 from nglo_rt.bench import datasets
 
 from .gvo_data import PatchSet, cached_patch_set
 from .gvo_model import GvoNet, GvoShape
 
 VAL_SHAPES = ("camel_b", "wingnut", "human_man")  # held out from training, used for validation
-INFER_K = 16  # candidates per point at inference (README: selection table)
-INFER_SPREAD = math.radians(40.0)  # cap half-angle around the coarse normal at inference
+# Inference settings, single-sourced in the C++ core (GvoOptions); validation uses the same.
+INFER_K = _core.GVO_DEFAULTS["candidates"]
+INFER_SPREAD = math.radians(_core.GVO_DEFAULTS["spread_deg"])
+INFER_SCORE_POWER = _core.GVO_DEFAULTS["score_power"]
+SCORE_POWERS = (1, 2, 4)
 
 
 def unoriented_angle(v: torch.Tensor, n: torch.Tensor) -> torch.Tensor:
@@ -71,15 +75,16 @@ def augment(patch: torch.Tensor, normal: torch.Tensor, gen):
 
 
 def candidates_for(normal: torch.Tensor, k: int, gen) -> torch.Tensor:
-    """A third uniform, a third in a 60-degree cap about z (the coarse normal at inference is
-    near it), a third close to the true normal (where the angle must be precise)."""
+    """A sixth uniform, the rest half in a 45-degree cap about z (inference centres its cap on a
+    plane normal near z) and half close to the true normal (where the angle must be precise)."""
     b = normal.shape[0]
-    k1, k2 = k // 3, k // 3
+    k1 = k // 6
+    k2 = (k - k1) // 2
     k3 = k - k1 - k2
     uniform = random_unit((b, k1), gen)
     z = torch.tensor([0.0, 0.0, 1.0]).expand(b, 3)
-    cap = torch.acos(1 - torch.rand(b, k2, generator=gen) * (1 - math.cos(math.radians(60))))
-    near = (torch.randn(b, k3, generator=gen) * math.radians(15)).abs()
+    cap = torch.acos(1 - torch.rand(b, k2, generator=gen) * (1 - math.cos(math.radians(45))))
+    near = (torch.randn(b, k3, generator=gen) * math.radians(10)).abs()
     return torch.cat([uniform, cone_around(z, cap, gen), cone_around(normal, near, gen)], dim=1)
 
 
@@ -90,6 +95,23 @@ def inlier_target(patch: torch.Tensor, normal: torch.Tensor) -> torch.Tensor:
     return torch.exp(-d2 / rho)
 
 
+def plane_normal(patch: torch.Tensor, weights: torch.Tensor, iterations: int = 8) -> torch.Tensor:
+    """Differentiable weighted-plane normal (least-variance axis) by inverse power iteration from
+    z: the training twin of nglo_rt._select.weighted_plane_normals (same fixed point)."""
+    w = weights / weights.sum(dim=1, keepdim=True)
+    mean = (w.unsqueeze(-1) * patch).sum(dim=1, keepdim=True)
+    x = patch - mean
+    cov = torch.einsum("pk,pki,pkj->pij", w, x, x)
+    eps = 1e-6 * cov.diagonal(dim1=1, dim2=2).sum(-1).clamp_min(1e-12)
+    cov = cov + eps[:, None, None] * torch.eye(3)
+    n = torch.zeros(patch.shape[0], 3, 1)
+    n[:, 2] = 1.0
+    for _ in range(iterations):
+        n = torch.linalg.solve(cov, n)
+        n = n / torch.linalg.vector_norm(n, dim=1, keepdim=True).clamp_min(1e-12)
+    return n.squeeze(-1)
+
+
 def rmse_deg(pred: np.ndarray, truth: np.ndarray) -> float:
     cos = np.abs(np.einsum("pi,pi->p", pred, truth)).clip(0, 1)
     return float(np.degrees(np.sqrt(np.mean(np.arccos(cos) ** 2))))
@@ -97,30 +119,34 @@ def rmse_deg(pred: np.ndarray, truth: np.ndarray) -> float:
 
 @torch.no_grad()
 def validate(net: GvoNet, val: PatchSet, threads: int, limit: int = 6000) -> dict:
-    """Unoriented RMSE (deg) of the runtime selection on held-out patches vs the patch's PCA."""
+    """Unoriented RMSE (deg) on held-out patches of the runtime's steps: the patch's PCA (z),
+    the score-weighted plane, and the candidate solve / argmin around that plane's normal."""
     net.eval()
     idx = np.linspace(0, len(val) - 1, min(limit, len(val))).astype(int)
     patches, truth = val.patches[idx], val.normals[idx]
     z = np.tile(np.array([0, 0, 1], np.float32), (len(idx), 1))
-    cand = _core.cap_candidates(z, INFER_K, INFER_SPREAD, 0, threads)
-    code, _ = net.encode(torch.from_numpy(patches))
+    code, scores = net.encode(torch.from_numpy(patches))
+    scores = scores.numpy()
+    out = {"val_rmse_pca": rmse_deg(z, truth)}
+    for power in SCORE_POWERS:
+        out[f"val_rmse_wplane{power}"] = rmse_deg(weighted_plane_normals(patches, scores, power), truth)
+    centre = weighted_plane_normals(patches, scores, INFER_SCORE_POWER)
+    cand = _core.cap_candidates(centre, INFER_K, INFER_SPREAD, 0, threads)
     ang = net.head(code, torch.from_numpy(cand)).numpy()
-    solved = solve_from_angles(cand, ang)
-    best = argmin_candidate(cand, ang)
+    out["val_rmse_solve"] = rmse_deg(solve_from_angles(cand, ang), truth)
+    out["val_rmse_argmin"] = rmse_deg(argmin_candidate(cand, ang), truth)
     true_ang = unoriented_angle(torch.from_numpy(cand), torch.from_numpy(truth).unsqueeze(1)).numpy()
+    out["val_angle_mae_deg"] = float(np.degrees(np.abs(ang - true_ang).mean()))
     net.train()
-    return {
-        "val_rmse_solve": rmse_deg(solved, truth),
-        "val_rmse_argmin": rmse_deg(best, truth),
-        "val_rmse_pca": rmse_deg(z, truth),
-        "val_angle_mae_deg": float(np.degrees(np.abs(ang - true_ang).mean())),
-    }
+    return out
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", default="export/runs/gvo")
-    ap.add_argument("--m", type=int, default=GvoShape.m)
+    ap.add_argument("--near", type=int, default=GvoShape.near)
+    ap.add_argument("--far", type=int, default=GvoShape.far)
+    ap.add_argument("--reach", type=int, default=GvoShape.reach)
     ap.add_argument("--no-distance-weights", action="store_true")
     ap.add_argument("--no-inlier-score", action="store_true")
     ap.add_argument("--steps", type=int, default=6000)
@@ -132,18 +158,23 @@ def main(argv=None) -> int:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--checkpoint-every", type=int, default=250)
     ap.add_argument("--mesh-dir", default=None)
-    ap.add_argument("--patch-cache", default=None, help="default: OUT/../patches_m{M}.npz")
+    ap.add_argument("--patch-cache", default=None, help="default: OUT/../patches_NEAR_FAR_REACH.npz")
+    ap.add_argument("--finalize", action="store_true",
+                    help="write gvo.pt and record.json from the last checkpoint without training on "
+                         "(for a run stopped early; the record says how far it got)")
     args = ap.parse_args(argv)
 
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    shape = GvoShape(m=args.m, distance_weights=not args.no_distance_weights,
+    shape = GvoShape(near=args.near, far=args.far, reach=args.reach, distance_weights=not args.no_distance_weights,
                      inlier_score=not args.no_inlier_score)
-    cache = Path(args.patch_cache) if args.patch_cache else out.parent / f"patches_m{args.m}.npz"
+    ranks = tuple(int(r) for r in patch_ranks(shape.near, shape.far, shape.reach))
+    tag = f"{shape.near}_{shape.far}_{shape.reach}"
+    cache = Path(args.patch_cache) if args.patch_cache else out.parent / f"patches_{tag}.npz"
     t_data = time.time()
-    data = cached_patch_set(cache, m=args.m, per_cloud=args.per_cloud, seed=args.seed,
+    data = cached_patch_set(cache, ranks=ranks, per_cloud=args.per_cloud, seed=args.seed,
                             mesh_dir=args.mesh_dir, threads=args.threads)
     shape_of = np.array([n.split("/")[0] for n in data.names])
     is_val = np.isin(shape_of[data.cloud], VAL_SHAPES)
@@ -158,7 +189,7 @@ def main(argv=None) -> int:
     ckpt = out / "checkpoint.pt"
     if ckpt.exists():
         state = torch.load(ckpt, weights_only=False)
-        if state["args"] != {k: v for k, v in vars(args).items() if k != "checkpoint_every"}:
+        if state["args"] != {k: v for k, v in vars(args).items() if k not in ("checkpoint_every", "finalize")}:
             print("checkpoint was made with other arguments; starting over", flush=True)
         else:
             net.load_state_dict(state["model"])
@@ -166,14 +197,16 @@ def main(argv=None) -> int:
             gen.set_state(state["gen"])
             step, wall = state["step"], state["wall"]
             print(f"resumed at step {step}", flush=True)
-    run_args = {k: v for k, v in vars(args).items() if k != "checkpoint_every"}
+    run_args = {k: v for k, v in vars(args).items() if k not in ("checkpoint_every", "finalize")}
     sched = lambda s: 0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * s / args.steps))
     patches_t = torch.from_numpy(train.patches)
     normals_t = torch.from_numpy(train.normals)
     log = open(out / "log.jsonl", "a")
     t0 = time.time() - wall
     running = []
-    while step < args.steps:
+    if args.finalize and step == 0:
+        raise SystemExit("--finalize: no matching checkpoint in " + str(out))
+    while step < args.steps and not args.finalize:
         for g in opt.param_groups:
             g["lr"] = args.lr * sched(step)
         pick = torch.randint(len(train), (args.batch,), generator=gen)
@@ -183,17 +216,20 @@ def main(argv=None) -> int:
         target = unoriented_angle(cand, normal.unsqueeze(1))
         loss_angle = (pred - target).abs().mean()
         loss_score = ((score - inlier_target(patch, normal)) ** 2).mean()
-        loss = 0.5 * loss_angle + loss_score
+        plane = plane_normal(patch, score**INFER_SCORE_POWER)
+        loss_plane = unoriented_angle(plane, normal).mean()
+        loss = 0.5 * loss_angle + loss_score + loss_plane
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
         step += 1
-        running.append((loss_angle.item(), loss_score.item()))
+        running.append((loss_angle.item(), loss_score.item(), loss_plane.item()))
         if step % args.checkpoint_every == 0 or step == args.steps:
             wall = time.time() - t0
             rec = {"step": step, "wall_s": round(wall, 1),
                    "angle_l1_deg": math.degrees(np.mean([r[0] for r in running])),
-                   "score_mse": float(np.mean([r[1] for r in running]))}
+                   "score_mse": float(np.mean([r[1] for r in running])),
+                   "plane_deg": math.degrees(np.mean([r[2] for r in running]))}
             running.clear()
             rec.update(validate(net, val, args.threads))
             print(json.dumps(rec), flush=True)
@@ -206,9 +242,11 @@ def main(argv=None) -> int:
     final = validate(net, val, args.threads, limit=len(val))
     torch.save({"model": net.state_dict(), "shape": shape.to_dict()}, out / "gvo.pt")
     record = {
-        "command": "python -m export.gvo_train " + " ".join(sys.argv[1:] if argv is None else argv),
+        "command": "python -m export.gvo_train " + " ".join(
+            a for a in (sys.argv[1:] if argv is None else argv) if a != "--finalize"),
+        "stopped_early": bool(args.finalize and step < args.steps),
         "args": run_args, "shape": shape.to_dict(), "seed": args.seed, "steps": step,
-        "wall_s": round(time.time() - t0, 1), "torch": torch.__version__,
+        "steps_planned": args.steps, "wall_s": round(wall if args.finalize else time.time() - t0, 1), "torch": torch.__version__,
         "machine": f"{platform.machine()}, {args.threads} threads",
         "data": {"train_clouds": sorted({train.names[c] for c in np.unique(train.cloud)}),
                  "val_shapes": list(VAL_SHAPES), "train_patches": len(train),

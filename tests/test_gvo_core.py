@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from nglo_rt import _core
-from nglo_rt._select import argmin_candidate, solve_from_angles
+from nglo_rt._patches import patch_ranks
+from nglo_rt._select import argmin_candidate, solve_from_angles, weighted_plane_normals
 
 
 def _wavy_surface(n, seed):
@@ -27,7 +28,7 @@ def _random_rotation(seed):
 def test_patches_match_brute_force_neighbours_in_an_orthonormal_frame():
     pts = _wavy_surface(1500, 0)
     m = 24
-    patches, frames, radii = _core.build_patches(_core.KnnIndex(pts), m, None, None, 1)
+    patches, frames, radii = _core.build_patches(_core.KnnIndex(pts), np.arange(m), None, None, 1)
     assert patches.shape == (1500, m, 3) and patches.dtype == np.float32
     for i in (0, 17, 903):
         d = np.linalg.norm(pts - pts[i], axis=1)
@@ -46,12 +47,12 @@ def test_patches_match_brute_force_neighbours_in_an_orthonormal_frame():
 def test_patch_normal_is_the_pca_axis_on_the_requested_side():
     pts = _wavy_surface(1200, 1)
     sides = np.tile(np.float32([0, 0, -1]), (1200, 1))
-    _, frames, _ = _core.build_patches(_core.KnnIndex(pts), 32, None, sides, 2)
+    _, frames, _ = _core.build_patches(_core.KnnIndex(pts), np.arange(32), None, sides, 2)
     assert np.all(frames[:, 2, 2] < 0)
-    _, frames_up, _ = _core.build_patches(_core.KnnIndex(pts), 32, None, -sides, 2)
+    _, frames_up, _ = _core.build_patches(_core.KnnIndex(pts), np.arange(32), None, -sides, 2)
     assert np.all(frames_up[:, 2, 2] > 0)
     # Patch spread is smallest along the patch normal.
-    patches, _, _ = _core.build_patches(_core.KnnIndex(pts), 32, None, sides, 2)
+    patches, _, _ = _core.build_patches(_core.KnnIndex(pts), np.arange(32), None, sides, 2)
     var = patches.var(axis=1)
     assert np.all(var[:, 2] <= var[:, 0] + 1e-7) and np.all(var[:, 2] <= var[:, 1] + 1e-7)
 
@@ -61,8 +62,8 @@ def test_patches_are_invariant_to_rotation_translation_and_scale():
     sides = np.tile(np.float32([0, 0, 1]), (2000, 1))
     R = _random_rotation(3)
     moved = (pts @ R.T) * 7.5 + [1e5, -3e5, 2e5]
-    a, fa, _ = _core.build_patches(_core.KnnIndex(pts), 32, None, sides, 2)
-    b, fb, _ = _core.build_patches(_core.KnnIndex(moved), 32, None,
+    a, fa, _ = _core.build_patches(_core.KnnIndex(pts), np.arange(32), None, sides, 2)
+    b, fb, _ = _core.build_patches(_core.KnnIndex(moved), np.arange(32), None,
                                    np.ascontiguousarray(sides @ R.T.astype(np.float32)), 2)
     np.testing.assert_allclose(a, b, atol=2e-4)
     np.testing.assert_allclose(fa @ R.T, fb, atol=2e-4)
@@ -71,27 +72,68 @@ def test_patches_are_invariant_to_rotation_translation_and_scale():
 def test_listed_rows_equal_the_full_pass_and_threads_do_not_matter():
     pts = _wavy_surface(1000, 4)
     index = _core.KnnIndex(pts)
-    full, ff, _ = _core.build_patches(index, 16, None, None, 1)
+    full, ff, _ = _core.build_patches(index, np.arange(16), None, None, 1)
     rows = np.array([999, 3, 3, 500], np.int64)
-    part, pf, _ = _core.build_patches(index, 16, rows, None, 2)
+    part, pf, _ = _core.build_patches(index, np.arange(16), rows, None, 2)
     np.testing.assert_array_equal(part, full[rows])
     np.testing.assert_array_equal(pf, ff[rows])
-    np.testing.assert_array_equal(_core.build_patches(index, 16, None, None, 2)[0], full)
+    np.testing.assert_array_equal(_core.build_patches(index, np.arange(16), None, None, 2)[0], full)
 
 
-@pytest.mark.parametrize("m", [2, 1001])
-def test_bad_patch_size_is_rejected(m):
+def test_sparse_ranks_pick_those_neighbours_and_scale_by_the_last():
+    pts = _wavy_surface(2000, 9)
+    ranks = patch_ranks(8, 8, 64)
+    index = _core.KnnIndex(pts)
+    dense, fd, rd = _core.build_patches(index, np.arange(64), np.array([11]), None, 1)
+    sparse, fs, rs = _core.build_patches(index, ranks, np.array([11]), None, 1)
+    d = np.sort(np.linalg.norm(pts - pts[11], axis=1))
+    assert rs[0] == pytest.approx(d[ranks[-1]], rel=1e-5)
+    # Same neighbours as the dense patch's rows at those ranks, in the sparse patch's own frame.
+    world_dense = dense[0] @ fd[0] * rd[0]
+    world_sparse = sparse[0] @ fs[0] * rs[0]
+    np.testing.assert_allclose(world_sparse, world_dense[ranks], atol=1e-5)
+
+
+def test_patch_ranks_are_a_dense_core_and_an_even_ring():
+    r = patch_ranks(32, 32, 192)
+    assert r.tolist()[:32] == list(range(32)) and r[-1] == 191 and len(r) == 64
+    assert np.all(np.diff(r) > 0)
+    with pytest.raises(ValueError):
+        patch_ranks(32, 32, 50)
+
+
+@pytest.mark.parametrize("ranks, message", [
+    (np.arange(2), "patch size m"),
+    (np.arange(1, 9), r"ranks\[0\] must be 0"),
+    (np.array([0, 3, 3, 5]), "strictly ascending"),
+    (np.arange(1001), "patch size m|reach"),
+    (np.array([0, 1, 1000]), "1001"),
+])
+def test_bad_patch_ranks_are_rejected(ranks, message):
     index = _core.KnnIndex(_wavy_surface(1000, 5))
-    with pytest.raises(ValueError, match="patch size m"):
-        _core.build_patches(index, m, None, None, 1)
+    with pytest.raises(ValueError, match=message):
+        _core.build_patches(index, ranks, None, None, 1)
+
+
+def test_weighted_plane_ignores_zero_weight_points_and_faces_up():
+    rng = np.random.default_rng(10)
+    plane = np.column_stack([rng.uniform(-1, 1, (2, 40)).T, np.zeros(40)])
+    tilt = np.radians(20)
+    plane = plane @ np.array([[1, 0, 0], [0, np.cos(tilt), -np.sin(tilt)], [0, np.sin(tilt), np.cos(tilt)]]).T
+    outliers = rng.uniform(-1, 1, (24, 3))
+    patches = np.concatenate([plane, outliers])[None].astype(np.float32)
+    weights = np.concatenate([np.ones(40), np.zeros(24)])[None]
+    n = weighted_plane_normals(patches, weights)[0]
+    assert n[2] > 0
+    np.testing.assert_allclose(n, [0, -np.sin(tilt), np.cos(tilt)], atol=1e-4)
 
 
 def test_bad_rows_and_sides_are_rejected():
     index = _core.KnnIndex(_wavy_surface(100, 6))
     with pytest.raises(ValueError, match=r"rows\[1\] = 100"):
-        _core.build_patches(index, 8, np.array([0, 100]), None, 1)
+        _core.build_patches(index, np.arange(8), np.array([0, 100]), None, 1)
     with pytest.raises(ValueError, match="sides"):
-        _core.build_patches(index, 8, None, np.zeros((99, 3), np.float32), 1)
+        _core.build_patches(index, np.arange(8), None, np.zeros((99, 3), np.float32), 1)
 
 
 def test_cap_candidates_lie_in_the_cap_and_are_seeded():

@@ -5,6 +5,7 @@
 #include <stdexcept>
 #include <string>
 
+#include "nglo_rt/gvo.hpp"
 #include "nglo_rt/knn.hpp"
 #include "nglo_rt/ngl.hpp"
 #include "nglo_rt/pca.hpp"
@@ -13,6 +14,12 @@
 struct nglo_knn_index {
   nglo::KnnIndex impl;
   nglo_knn_index(const double* p, size_t n) : impl(p, n) {}
+};
+
+struct nglo_estimator {
+  int threads;
+  nglo::GvoRefiner gvo;
+  nglo_estimator(const nglo::GvoOptions& o, int t) : threads(nglo::resolve_threads(t)), gvo(o, threads) {}
 };
 
 namespace {
@@ -112,6 +119,31 @@ nglo_status nglo_ngl_normals(const double* points, size_t n, uint64_t seed, int 
     nglo::NglOptions o;
     o.seed = seed;
     nglo::ngl_normals(points, n, o, num_threads, normals);
+  });
+}
+
+nglo_status nglo_estimator_create(const char* model_dir, const char* onnxruntime_library,
+                                  int num_threads, nglo_estimator** out) {
+  if (out != nullptr) *out = nullptr;
+  return guarded([&] {
+    require(out != nullptr, "out is a null pointer");
+    require(model_dir != nullptr, "model_dir is a null pointer");
+    nglo::GvoOptions o;
+    o.model_dir = model_dir;
+    o.onnxruntime_library = onnxruntime_library ? onnxruntime_library : "";
+    *out = new nglo_estimator(o, num_threads);
+  });
+}
+
+void nglo_estimator_destroy(nglo_estimator* estimator) { delete estimator; }
+
+nglo_status nglo_estimate(const nglo_estimator* estimator, const double* points, size_t n,
+                          uint64_t seed, float* normals, float* confidence) {
+  return guarded([&] {
+    require(estimator != nullptr, "estimator is a null pointer");
+    require(points != nullptr && normals != nullptr, "points or normals is a null pointer");
+    nglo::estimate_normals(points, n, nglo::NglOptions{}, estimator->gvo, seed, estimator->threads,
+                           normals, confidence);
   });
 }
 

@@ -344,6 +344,8 @@ void KnnIndex::visit_rows(const std::int64_t* rows, std::size_t m, std::size_t k
   impl_->run(m, k, num_threads, nullptr, at, self_of, VisitSink{k, visit});
 }
 
+const std::size_t* KnnIndex::leaf_order() const { return impl_->tree.vAcc.data(); }
+
 const double* KnnIndex::centred_points() const { return impl_->cloud.xyz.data(); }
 
 const double* KnnIndex::centre() const { return impl_->centre; }

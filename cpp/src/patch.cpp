@@ -14,9 +14,13 @@ namespace nglo {
 namespace {
 
 // The patch frame (rows of R) and the float32 patch of point i from its neighbours nb[0..m).
-void patch_of(const double* xyz, std::size_t i, const std::int64_t* nb, const float* dist,
-              std::size_t m, const float* side, float* patch, float* frame, float* radius) {
+void patch_of(const double* xyz, std::size_t i, const std::int64_t* nb_all, const float* dist,
+              const std::size_t* ranks, std::size_t m, const float* side, float* patch,
+              float* frame, float* radius) {
   const double* o = xyz + 3 * i;
+  constexpr std::size_t kMaxPatch = 1024;
+  std::int64_t nb[kMaxPatch];
+  for (std::size_t j = 0; j < m; ++j) nb[j] = nb_all[ranks[j]];
   double mean[3] = {0, 0, 0};
   for (std::size_t j = 0; j < m; ++j)
     for (int d = 0; d < 3; ++d) mean[d] += xyz[3 * nb[j] + d] - o[d];
@@ -56,7 +60,7 @@ void patch_of(const double* xyz, std::size_t i, const std::int64_t* nb, const fl
   R[1][0] = R[2][1] * R[0][2] - R[2][2] * R[0][1];  // e2 = e3 x e1
   R[1][1] = R[2][2] * R[0][0] - R[2][0] * R[0][2];
   R[1][2] = R[2][0] * R[0][1] - R[2][1] * R[0][0];
-  const double r = static_cast<double>(dist[m - 1]);
+  const double r = static_cast<double>(dist[ranks[m - 1]]);
   const double inv = r > 0 ? 1.0 / r : 1.0;  // all neighbours coincide: an all-zero patch
   for (std::size_t j = 0; j < m; ++j) {
     double u[3];
@@ -79,28 +83,35 @@ std::uint64_t mix64(std::uint64_t x) {  // splitmix64 finaliser
 
 }  // namespace
 
-void build_patches(const KnnIndex& index, std::size_t m, const std::int64_t* rows,
-                   std::size_t count, const float* sides, int num_threads, float* patches,
-                   float* frames, float* radii) {
+void build_patches(const KnnIndex& index, const std::size_t* ranks, std::size_t m,
+                   const std::int64_t* rows, std::size_t count, const float* sides,
+                   int num_threads, float* patches, float* frames, float* radii) {
   const std::size_t n = index.size();
-  if (m < 3 || m > n)
-    throw std::invalid_argument("patch size m must be in [3, " + std::to_string(n) + "], got " +
-                                std::to_string(m));
+  if (ranks == nullptr) throw std::invalid_argument("ranks is a null pointer");
+  if (m < 3 || m > 1024)
+    throw std::invalid_argument("patch size m must be in [3, 1024], got " + std::to_string(m));
+  if (ranks[0] != 0) throw std::invalid_argument("ranks[0] must be 0 (the point itself)");
+  for (std::size_t j = 1; j < m; ++j)
+    if (ranks[j] <= ranks[j - 1]) throw std::invalid_argument("ranks must be strictly ascending");
+  const std::size_t k = ranks[m - 1] + 1;
+  if (k > n)
+    throw std::invalid_argument("patch ranks reach neighbour " + std::to_string(k) + " but the cloud has " +
+                                std::to_string(n) + " points");
   if (rows == nullptr && count != n)
     throw std::invalid_argument("count must equal the number of points when rows is null");
   if (count == 0) return;
   if (patches == nullptr) throw std::invalid_argument("patches is a null pointer");
   const double* xyz = index.centred_points();
   auto row = [&](std::size_t slot, std::size_t point, const std::int64_t* nb, const float* dist) {
-    patch_of(xyz, point, nb, dist, m, sides ? sides + 3 * point : nullptr, patches + slot * m * 3,
+    patch_of(xyz, point, nb, dist, ranks, m, sides ? sides + 3 * point : nullptr, patches + slot * m * 3,
              frames ? frames + 9 * slot : nullptr, radii ? radii + slot : nullptr);
   };
   if (rows == nullptr) {
-    index.visit_self(m, num_threads, [&](std::size_t i, const std::int64_t* nb, const float* d) {
+    index.visit_self(k, num_threads, [&](std::size_t i, const std::int64_t* nb, const float* d) {
       row(i, i, nb, d);
     });
   } else {
-    index.visit_rows(rows, count, m, num_threads,
+    index.visit_rows(rows, count, k, num_threads,
                      [&](std::size_t s, const std::int64_t* nb, const float* d) {
                        row(s, static_cast<std::size_t>(rows[s]), nb, d);
                      });

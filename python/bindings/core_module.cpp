@@ -7,12 +7,15 @@
 #include <memory>
 #include <stdexcept>
 #include <string>
+#include <vector>
 
+#include "nglo_rt/gvo.hpp"
 #include "nglo_rt/knn.hpp"
 #include "nglo_rt/nglo_rt.h"
 #include "nglo_rt/ngl.hpp"
 #include "nglo_rt/patch.hpp"
 #include "nglo_rt/pca.hpp"
+#include "nglo_rt/select.hpp"
 
 namespace py = pybind11;
 
@@ -111,9 +114,17 @@ PYBIND11_MODULE(_core, m) {
 
   m.def(
       "build_patches",
-      [](const nglo::KnnIndex& index, std::size_t m_, py::object rows, py::object sides,
-         int num_threads) {
+      [](const nglo::KnnIndex& index, py::array_t<std::int64_t, py::array::c_style | py::array::forcecast> ranks,
+         py::object rows, py::object sides, int num_threads) {
         using Rows = py::array_t<std::int64_t, py::array::c_style | py::array::forcecast>;
+        if (ranks.ndim() != 1 || ranks.shape(0) < 1)
+          throw std::invalid_argument("ranks must be a non-empty one-dimensional array");
+        std::vector<std::size_t> rk(static_cast<std::size_t>(ranks.shape(0)));
+        for (std::size_t j = 0; j < rk.size(); ++j) {
+          if (ranks.data()[j] < 0) throw std::invalid_argument("ranks must be >= 0");
+          rk[j] = static_cast<std::size_t>(ranks.data()[j]);
+        }
+        const std::size_t m_ = rk.size();
         Rows r;
         const std::int64_t* rp = nullptr;
         std::size_t count = index.size();
@@ -140,11 +151,11 @@ PYBIND11_MODULE(_core, m) {
         float* rr = radii.mutable_data();
         {
           py::gil_scoped_release release;
-          nglo::build_patches(index, m_, rp, count, sp, num_threads, pp, fp, rr);
+          nglo::build_patches(index, rk.data(), m_, rp, count, sp, num_threads, pp, fp, rr);
         }
         return py::make_tuple(patches, frames, radii);
       },
-      py::arg("index"), py::arg("m"), py::arg("rows"), py::arg("sides"), py::arg("num_threads"));
+      py::arg("index"), py::arg("ranks"), py::arg("rows"), py::arg("sides"), py::arg("num_threads"));
 
   m.def(
       "cap_candidates",
@@ -163,6 +174,121 @@ PYBIND11_MODULE(_core, m) {
       },
       py::arg("directions"), py::arg("K"), py::arg("spread"), py::arg("seed"),
       py::arg("num_threads"));
+
+  {
+    const nglo::GvoOptions g;  // runtime settings of the shipped model, single-sourced in C++
+    py::dict gd;
+    gd["near"] = g.near;
+    gd["far"] = g.far;
+    gd["reach"] = g.reach;
+    gd["candidates"] = g.candidates;
+    gd["spread_deg"] = g.spread_deg;
+    gd["score_power"] = g.score_power;
+    gd["chunk"] = g.chunk;
+    m.attr("GVO_DEFAULTS") = gd;
+  }
+
+  py::class_<nglo::GvoRefiner>(m, "GvoRefiner")
+      .def(py::init([](const std::string& model_dir, const std::string& onnxruntime_library,
+                       std::size_t candidates, double spread_deg, int selection, int num_threads) {
+             nglo::GvoOptions o;
+             o.model_dir = model_dir;
+             o.onnxruntime_library = onnxruntime_library;
+             o.candidates = candidates;
+             o.spread_deg = spread_deg;
+             o.selection = selection;
+             py::gil_scoped_release release;
+             return std::make_unique<nglo::GvoRefiner>(o, num_threads);
+           }),
+           py::arg("model_dir"), py::arg("onnxruntime_library"), py::arg("candidates"),
+           py::arg("spread_deg"), py::arg("selection"), py::arg("num_threads"))
+      .def_property_readonly("code_size", &nglo::GvoRefiner::code_size)
+      .def(
+          "refine",
+          [](const nglo::GvoRefiner& self, const nglo::KnnIndex& index, const Floats& coarse,
+             std::uint64_t seed) {
+            if (rows3(coarse, "coarse") != index.size())
+              throw std::invalid_argument("coarse must have one row per indexed point");
+            const auto n = static_cast<py::ssize_t>(index.size());
+            py::array_t<float> normals({n, py::ssize_t{3}});
+            py::array_t<float> confidence(n);
+            const float* cp = coarse.data();
+            float* np_ = normals.mutable_data();
+            float* fp = confidence.mutable_data();
+            {
+              py::gil_scoped_release release;
+              self.refine(index, cp, seed, np_, fp);
+            }
+            return py::make_tuple(normals, confidence);
+          },
+          py::arg("index"), py::arg("coarse"), py::arg("seed"))
+      .def(
+          "encode",
+          [](const nglo::GvoRefiner& self, const Floats& patches) {
+            if (patches.ndim() != 3 || patches.shape(2) != 3)
+              throw std::invalid_argument("patches must have shape (P, m, 3)");
+            const auto c = patches.shape(0), mm = patches.shape(1);
+            py::array_t<float> code({c, static_cast<py::ssize_t>(self.code_size())});
+            py::array_t<float> scores({c, mm});
+            const float* pp = patches.data();
+            float* cp = code.mutable_data();
+            float* sp = scores.mutable_data();
+            {
+              py::gil_scoped_release release;
+              self.encode(pp, static_cast<std::size_t>(c), cp, sp);
+            }
+            return py::make_tuple(code, scores);
+          },
+          py::arg("patches"))
+      .def(
+          "angles",
+          [](const nglo::GvoRefiner& self, const Floats& code, const Floats& candidates) {
+            if (candidates.ndim() != 3 || candidates.shape(2) != 3 || code.ndim() != 2 ||
+                code.shape(0) != candidates.shape(0))
+              throw std::invalid_argument("code must be (P, H) and candidates (P, K, 3)");
+            const auto c = candidates.shape(0), K = candidates.shape(1);
+            py::array_t<float> out({c, K});
+            const float* cp = code.data();
+            const float* vp = candidates.data();
+            float* op = out.mutable_data();
+            {
+              py::gil_scoped_release release;
+              self.angles(cp, vp, static_cast<std::size_t>(c), static_cast<std::size_t>(K), op);
+            }
+            return out;
+          },
+          py::arg("code"), py::arg("candidates"));
+
+  m.def(
+      "weighted_plane_normals",
+      [](const Floats& patches, const Floats& weights, double power) {
+        if (patches.ndim() != 3 || patches.shape(2) != 3 || weights.ndim() != 2 ||
+            weights.shape(0) != patches.shape(0) || weights.shape(1) != patches.shape(1))
+          throw std::invalid_argument("patches must be (P, m, 3) and weights (P, m)");
+        const auto c = patches.shape(0);
+        py::array_t<float> out({c, py::ssize_t{3}});
+        nglo::weighted_plane_normals(patches.data(), weights.data(), static_cast<std::size_t>(c),
+                                     static_cast<std::size_t>(patches.shape(1)), power,
+                                     out.mutable_data());
+        return out;
+      },
+      py::arg("patches"), py::arg("weights"), py::arg("power"));
+  m.def(
+      "solve_from_angles",
+      [](const Floats& candidates, const Floats& angles, bool argmin) {
+        if (candidates.ndim() != 3 || candidates.shape(2) != 3 || angles.ndim() != 2 ||
+            angles.shape(0) != candidates.shape(0) || angles.shape(1) != candidates.shape(1))
+          throw std::invalid_argument("candidates must be (P, K, 3) and angles (P, K)");
+        const auto c = candidates.shape(0);
+        const auto K = static_cast<std::size_t>(candidates.shape(1));
+        py::array_t<float> out({c, py::ssize_t{3}});
+        if (argmin)
+          nglo::argmin_candidate(candidates.data(), angles.data(), std::size_t(c), K, out.mutable_data());
+        else
+          nglo::solve_from_angles(candidates.data(), angles.data(), std::size_t(c), K, out.mutable_data());
+        return out;
+      },
+      py::arg("candidates"), py::arg("angles"), py::arg("argmin"));
 
   {
     const nglo::NglOptions d;  // the defaults live in C++ only; Python reads them from here

@@ -1,6 +1,7 @@
 """nglo_rt: fast CPU oriented point-cloud normals (NGLO).
 
-Public API: :func:`estimate` (oriented normals), :func:`knn`, :func:`pca_normals`. The compiled
+Public API: :func:`estimate` (oriented normals), :class:`NormalEstimator` (the same, model
+loaded once, for many clouds), :func:`knn`, :func:`pca_normals`. The compiled
 core is also a C/C++ shared library; ``python -m nglo_rt --cmake-dir`` prints the directory to
 give CMake's ``find_package(nglo_rt)``.
 """
@@ -8,10 +9,10 @@ give CMake's ``find_package(nglo_rt)``.
 from __future__ import annotations
 
 from . import _core
-from .estimate import estimate
+from .estimate import NormalEstimator, estimate
 from .knn import knn
 from .pca import pca_normals
 
 __version__: str = _core.__version__
 
-__all__ = ["__version__", "estimate", "knn", "pca_normals"]
+__all__ = ["__version__", "NormalEstimator", "estimate", "knn", "pca_normals"]

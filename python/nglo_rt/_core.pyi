@@ -18,6 +18,16 @@ class KnnIndex:
 
 def pca_normals(index: KnnIndex, k: int, num_threads: int) -> npt.NDArray[np.float32]: ...
 
+def build_patches(
+    index: KnnIndex,
+    ranks: npt.ArrayLike,
+    rows: npt.ArrayLike | None,
+    sides: npt.NDArray[np.float32] | None,
+    num_threads: int,
+) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32], npt.NDArray[np.float32]]: ...
+def cap_candidates(
+    directions: npt.NDArray[np.float32], K: int, spread: float, seed: int, num_threads: int
+) -> npt.NDArray[np.float32]: ...
 def ngl_normals(
     points: npt.NDArray[np.float64],
     *,

@@ -18,6 +18,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--library-dir", action="store_true", help="print the directory of libnglo_rt")
     sub = p.add_subparsers(dest="command")
     sub.add_parser("bench", help="run a benchmark (see `nglo-rt bench --help`)", add_help=False)
+    sub.add_parser("estimate", help="normals for a point-cloud file (`nglo-rt estimate --help`)",
+                   add_help=False)
     return p
 
 
@@ -27,6 +29,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         from .bench.__main__ import main as bench_main
 
         return bench_main(argv[1:])
+    if argv and argv[0] == "estimate":  # so does the estimate command
+        from .cli_estimate import main as estimate_main
+
+        return estimate_main(argv[1:])
     args = _parser().parse_args(argv)
     from . import _paths
 

@@ -39,18 +39,24 @@ class NormalEstimator:
 
             self._refiner = GvoRefiner(num_threads=self.num_threads)
 
-    def estimate(self, points: Any) -> np.ndarray:
+    def estimate(self, points: Any, *, return_confidence: bool = False):
         """Unit outward normals ``(N, 3)`` float32 for ``points`` ``(N, 3)`` (any real dtype), in
-        input order."""
+        input order. With ``return_confidence``: ``(normals, confidence)``, confidence ``(N,)``
+        float32 in [0, 1] (the GVO head's own verdict on each normal; needs ``refine``)."""
+        if return_confidence and self._refiner is None:
+            raise ValueError("return_confidence needs refine=True (confidence comes from GVO)")
         pts = as_points(points, "points")
-        min_points = max(MIN_POINTS, self._refiner.m if self._refiner else 0)
+        min_points = max(MIN_POINTS, self._refiner.reach if self._refiner else 0)
         if pts.shape[0] < min_points:
-            raise ValueError(f"points: at least {min_points} points are needed, got {pts.shape[0]}")
+            hint = " (refine=False needs only %d)" % MIN_POINTS if self._refiner else ""
+            raise ValueError(
+                f"points: at least {min_points} points are needed, got {pts.shape[0]}{hint}")
         coarse, _ = ngl_normals(pts, num_threads=self.num_threads, seed=self.seed)
         if self._refiner is None:
             return coarse
         index = _core.KnnIndex(pts)
-        return self._refiner.refine(index, coarse, seed=self.seed)
+        normals, confidence = self._refiner.refine(index, coarse, seed=self.seed)
+        return (normals, confidence) if return_confidence else normals
 
     def estimate_many(self, clouds: Iterable[Any]) -> list[np.ndarray]:
         """``estimate`` for each cloud of an iterable, in order."""
@@ -76,13 +82,14 @@ def estimate(
     refine: bool = True,
     num_threads: int | None = None,
     seed: int = 0,
-) -> np.ndarray:
+    return_confidence: bool = False,
+):
     """Oriented, outward-facing unit normals for every point.
 
     Parameters
     ----------
     points : array_like, shape (N, 3), any real dtype
-        The cloud (N >= 64 with ``refine``, else N >= 16). Handled in float64 and normalised
+        The cloud (N >= 192 with ``refine``, else N >= 16). Handled in float64 and normalised
         internally, so units and large coordinate offsets do not matter.
     refine : bool
         ``True`` (default): NGL's oriented normals refined by GVO on every point. ``False``: the
@@ -93,12 +100,16 @@ def estimate(
         Seeds the fit and the candidate sampler. The same seed, input and thread count give the
         same result.
 
+    return_confidence : bool
+        Also return a per-point confidence (needs ``refine``).
+
     Returns
     -------
     ndarray, shape (N, 3), float32
-        Unit normals in input order.
+        Unit normals in input order; with ``return_confidence`` a tuple ``(normals,
+        confidence)``, confidence of shape (N,), float32 in [0, 1], higher = more likely right.
 
     The model is loaded once per (num_threads, seed, refine) and reused; for many clouds,
     :class:`NormalEstimator` makes that explicit.
     """
-    return _estimator(num_threads, seed, refine).estimate(points)
+    return _estimator(num_threads, seed, refine).estimate(points, return_confidence=return_confidence)

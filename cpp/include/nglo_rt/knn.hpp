@@ -49,6 +49,10 @@ class NGLO_API KnnIndex {
   void visit_rows(const std::int64_t* rows, std::size_t m, std::size_t k, int num_threads,
                   const RowVisitor& visit) const;
 
+  // The point indices in the tree's leaf order: consecutive entries are spatial neighbours, so
+  // queries visited in this order share cache lines (size() entries).
+  const std::size_t* leaf_order() const;
+
   // The indexed points, centred on `centre()` (n x 3, row-major).
   const double* centred_points() const;
   const double* centre() const;

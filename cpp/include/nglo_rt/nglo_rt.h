@@ -63,6 +63,27 @@ NGLO_API nglo_status nglo_pca_normals(const double* points, size_t n, size_t k, 
 NGLO_API nglo_status nglo_ngl_normals(const double* points, size_t n, uint64_t seed,
                                       int num_threads, float* normals);
 
+/* The whole pipeline (NGL, then GVO on every point): a loaded model, reusable and safe to use
+ * from several threads at once. */
+typedef struct nglo_estimator nglo_estimator;
+
+/* Loads the GVO model from model_dir (the Python package's models/ folder: `nglo-rt
+ * --model-dir` prints it) with onnxruntime from onnxruntime_library (a path to
+ * libonnxruntime.so, e.g. the onnxruntime wheel's, printed by `nglo-rt --onnxruntime-library`;
+ * NULL or "" = the dynamic loader's search path). num_threads <= 0: all hardware threads; it
+ * drives both nglo_rt's threads and onnxruntime's. *out receives the handle (NULL on failure). */
+NGLO_API nglo_status nglo_estimator_create(const char* model_dir, const char* onnxruntime_library,
+                                           int num_threads, nglo_estimator** out);
+
+/* Frees an estimator; NULL is ignored. */
+NGLO_API void nglo_estimator_destroy(nglo_estimator* estimator);
+
+/* Oriented, outward unit normals (n x 3 float32) for n >= 192 points (n x 3 float64), and if
+ * confidence is not NULL a per-point confidence in [0, 1] (n float32). The same result as
+ * Python's nglo_rt.estimate(points, seed=seed, num_threads=...) with the same thread count. */
+NGLO_API nglo_status nglo_estimate(const nglo_estimator* estimator, const double* points, size_t n,
+                                   uint64_t seed, float* normals, float* confidence);
+
 #ifdef __cplusplus
 }
 #endif

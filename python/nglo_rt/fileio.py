@@ -1,0 +1,530 @@
+"""Point-cloud files for the ``nglo-rt estimate`` command: PLY, XYZ/TXT/CSV, NPY and LAS/LAZ.
+
+Only numpy and the standard library are needed; LAS/LAZ use the optional ``laspy`` package,
+imported when such a file is met. Every problem with a file's content is raised as
+:class:`CloudFileError`, whose message is one line naming the file.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import re
+import tempfile
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, BinaryIO
+
+import numpy as np
+
+FORMATS = {".ply": "ply", ".xyz": "xyz", ".txt": "xyz", ".csv": "xyz", ".npy": "npy",
+           ".las": "las", ".laz": "las"}
+
+_LASPY_HINT = "pip install laspy (and pip install 'laspy[lazrs]' for .laz)"
+
+
+class CloudFileError(ValueError):
+    """A file that cannot be read or written as a point cloud; the message is one line."""
+
+
+@dataclass
+class PointCloud:
+    """A cloud and its per-point attributes.
+
+    points : (N, 3) float64 coordinates.
+    attributes : name -> (N,) array of any numeric dtype, in file order; x, y, z excluded.
+    coord_dtype : the dtype x, y, z had in the file (float32 is written back as float32).
+    notes : what reading left out (e.g. PLY faces), to tell the user.
+    las : a LAS input's point format, version, scales and offsets, reused when writing LAS.
+    """
+
+    points: np.ndarray
+    attributes: dict[str, np.ndarray] = field(default_factory=dict)
+    coord_dtype: np.dtype = field(default_factory=lambda: np.dtype(np.float64))
+    notes: list[str] = field(default_factory=list)
+    las: dict[str, Any] | None = None
+
+
+def _fail(path: Any, message: str) -> CloudFileError:
+    return CloudFileError(f"{path}: {message}")
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
+def format_of(path: str | os.PathLike) -> str:
+    """``'ply'``, ``'xyz'``, ``'npy'`` or ``'las'`` from the file name's extension."""
+    ext = Path(path).suffix.lower()
+    if ext not in FORMATS:
+        known = " ".join(FORMATS)
+        shown = ext or "(no extension)"
+        raise _fail(path, f"unknown point-cloud format {shown!r}; use one of {known}")
+    return FORMATS[ext]
+
+
+def check_writable(path: str | os.PathLike) -> None:
+    """Fail early (before any long work) if ``path`` cannot be written: unknown extension, missing
+    directory, or LAS/LAZ without laspy."""
+    fmt = format_of(path)
+    path = Path(path)
+    if path.is_dir():
+        raise _fail(path, "is a directory")
+    if not path.resolve().parent.is_dir():
+        raise _fail(path, "the output directory does not exist")
+    if fmt == "las":
+        _laspy(path, "writing")
+
+
+def read_cloud(path: str | os.PathLike) -> PointCloud:
+    """Read a cloud; the format comes from the extension. Raises CloudFileError or OSError."""
+    readers = {"ply": _read_ply, "xyz": _read_text, "npy": _read_npy, "las": _read_las}
+    reader = readers[format_of(path)]
+    if os.path.isdir(path):
+        raise _fail(path, "is a directory")
+    return reader(Path(path))
+
+
+def write_cloud(path: str | os.PathLike, cloud: PointCloud, *, ascii: bool = False) -> list[str]:
+    """Write ``cloud`` (x y z, then its attributes in order) to ``path``; returns notes.
+
+    The data goes to a temporary file beside ``path`` that replaces it only once complete, so a
+    failure never leaves a half-written file nor clobbers an existing one. ``ascii`` selects
+    ASCII rather than binary little-endian PLY.
+    """
+    fmt = format_of(path)
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.resolve().parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            if fmt == "ply":
+                notes = _write_ply(f, cloud, ascii)
+            elif fmt == "xyz":
+                notes = _write_text(f, cloud, "," if path.suffix.lower() == ".csv" else " ")
+            elif fmt == "npy":
+                notes = _write_npy(f, cloud)
+            else:
+                notes = _write_las(f, cloud, path)
+            f.flush()
+            os.fsync(f.fileno())
+        umask = os.umask(0)  # mkstemp makes the file 0600; give it the usual permissions
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+    return notes
+
+
+# ---------------------------------------------------------------- text tables (XYZ, ASCII PLY)
+
+def _parse_table(lines: list[str], path: Path, first_line: int, delimiter: str | None,
+                 comments: str | None) -> np.ndarray:
+    """(rows, columns) float64 from text lines; blank lines (and comments) are skipped."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # loadtxt warns on empty input; callers check the size
+        try:
+            return np.loadtxt(lines, dtype=np.float64, delimiter=delimiter, comments=comments,
+                              ndmin=2)
+        except ValueError:
+            pass
+    # The fast parser failed: scan again only to name the first bad line.
+    ncols = None
+    for number, line in enumerate(lines, first_line):
+        fields = _split(line, delimiter, comments)
+        if not fields:
+            continue
+        if ncols is None:
+            ncols = len(fields)
+        elif len(fields) != ncols:
+            raise _fail(path, f"line {number}: {len(fields)} columns where earlier lines have "
+                              f"{ncols}")
+        for token in fields:
+            try:
+                float(token)
+            except ValueError:
+                raise _fail(path, f"line {number}: {token[:40]!r} is not a number") from None
+    raise _fail(path, "could not parse the numeric columns")
+
+
+def _split(line: str, delimiter: str | None, comments: str | None = "#") -> list[str]:
+    if comments:
+        line = line.split(comments, 1)[0]
+    if not line.strip():
+        return []
+    return [t.strip() for t in line.split(delimiter)]
+
+
+def _is_number(token: str) -> bool:
+    try:
+        float(token)
+        return True
+    except ValueError:
+        return False
+
+
+_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+
+
+def _read_text(path: Path) -> PointCloud:
+    """Columns x y z [extra ...], whitespace- or comma-separated, ``#`` comments allowed.
+
+    Extra columns are named from a header (``# x y z intensity`` or a first line of names) when
+    it has one name per column, else ``field3``, ``field4``, ... by column index.
+    """
+    try:
+        lines = path.read_bytes().decode("utf-8-sig").splitlines()
+    except UnicodeDecodeError:
+        raise _fail(path, "not a text file (it is not UTF-8)") from None
+    header, start = None, 0
+    for start, line in enumerate(lines):
+        stripped = line.strip()
+        if stripped.startswith("#"):
+            words = re.split(r"[,\s]+", stripped[1:].strip())
+            if [w.lower() for w in words[:3]] == ["x", "y", "z"]:
+                header = words
+        elif stripped:
+            break
+    else:
+        raise _fail(path, "no points in the file")
+    delimiter = "," if "," in lines[start].split("#", 1)[0] else None
+    first = _split(lines[start], delimiter)
+    if not all(_is_number(t) for t in first):  # a line of column names, as CSV files have
+        header, start = first, start + 1
+    table = _parse_table(lines[start:], path, start + 1, delimiter, "#")
+    if table.size == 0:
+        raise _fail(path, "no points in the file")
+    if table.shape[1] < 3:
+        raise _fail(path, f"{table.shape[1]} column(s); at least 3 (x y z) are needed")
+    names = [f"field{i}" for i in range(table.shape[1])]
+    if (header and len(header) == table.shape[1] and len(set(header)) == len(header)
+            and all(_NAME.fullmatch(h) for h in header)
+            and not {"x", "y", "z"} & set(header[3:])):
+        names = header
+    attributes = {name: table[:, i].copy() for i, name in enumerate(names) if i >= 3}
+    return PointCloud(np.ascontiguousarray(table[:, :3]), attributes)
+
+
+def _text_formats(columns: list[tuple[str, np.ndarray]]) -> list[str]:
+    """printf formats that write each column's values back exactly."""
+    fmts = []
+    for _, a in columns:
+        if a.dtype.kind in "biu":
+            fmts.append("%d")
+        else:
+            fmts.append("%.9g" if a.dtype.itemsize <= 4 else "%.17g")
+    return fmts
+
+
+def _columns(cloud: PointCloud) -> list[tuple[str, np.ndarray]]:
+    cd = cloud.coord_dtype
+    cols = [(n, cloud.points[:, i].astype(cd)) for i, n in enumerate("xyz")]
+    # PLY and text headers are whitespace-separated; LAS names may hold spaces
+    return cols + [(re.sub(r"\s+", "_", n), np.asarray(a)) for n, a in cloud.attributes.items()]
+
+
+def _write_rows(f: BinaryIO, columns: list[tuple[str, np.ndarray]], delimiter: str) -> None:
+    table = np.column_stack([a.astype(np.float64) for _, a in columns])
+    np.savetxt(f, table, fmt=_text_formats(columns), delimiter=delimiter)
+
+
+def _write_text(f: BinaryIO, cloud: PointCloud, delimiter: str) -> list[str]:
+    columns = _columns(cloud)
+    names = delimiter.join(n for n, _ in columns)
+    # A '#' header keeps plain readers (np.loadtxt) working; CSV takes a bare line of names.
+    f.write(((names if delimiter == "," else "# " + names) + "\n").encode("utf-8"))
+    _write_rows(f, columns, delimiter)
+    return []
+
+
+# ---------------------------------------------------------------------------------------- PLY
+
+_PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2",
+              "int16": "i2", "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4",
+              "uint": "u4", "uint32": "u4", "float": "f4", "float32": "f4", "double": "f8",
+              "float64": "f8"}
+_PLY_NAMES = {"i1": "char", "u1": "uchar", "i2": "short", "u2": "ushort", "i4": "int",
+              "u4": "uint", "f4": "float", "f8": "double"}
+_PLY_ENDIAN = {"binary_little_endian": "<", "binary_big_endian": ">", "ascii": None}
+
+
+@dataclass
+class _Element:
+    name: str
+    count: int
+    # (name, value type code, list-count type code or None for a scalar)
+    props: list[tuple[str, str, str | None]] = field(default_factory=list)
+
+
+def _read_ply_header(f: BinaryIO, path: Path) -> tuple[str, list[_Element], int]:
+    """(format, elements, header line count), leaving ``f`` at the first data byte."""
+    if f.readline(16).rstrip(b"\r\n") != b"ply":
+        raise _fail(path, "not a PLY file (it does not start with 'ply')")
+    fmt, elements, lines = None, [], 1
+    while True:
+        raw = f.readline(4096)
+        lines += 1
+        if not raw:
+            raise _fail(path, "truncated PLY header (no end_header line)")
+        if not raw.endswith(b"\n"):
+            raise _fail(path, f"PLY header line {lines} is too long or unterminated")
+        try:
+            words = raw.decode("ascii").split()
+        except UnicodeDecodeError:
+            raise _fail(path, f"PLY header line {lines} is not text") from None
+        key = words[0] if words else ""
+        if key == "end_header":
+            break
+        if key in ("", "comment", "obj_info"):
+            continue
+        if key == "format" and len(words) == 3 and words[1] in _PLY_ENDIAN:
+            fmt = words[1]
+        elif key == "element" and len(words) == 3 and words[2].isdigit():
+            elements.append(_Element(words[1], int(words[2])))
+        elif key == "property" and elements and len(words) == 3 and words[1] in _PLY_TYPES:
+            elements[-1].props.append((words[2], _PLY_TYPES[words[1]], None))
+        elif (key == "property" and elements and len(words) == 5 and words[1] == "list"
+              and words[2] in _PLY_TYPES and words[3] in _PLY_TYPES):
+            elements[-1].props.append((words[4], _PLY_TYPES[words[3]], _PLY_TYPES[words[2]]))
+        else:
+            raise _fail(path, f"PLY header line {lines} not understood: {' '.join(words)[:60]!r}")
+    if fmt is None:
+        raise _fail(path, "PLY header has no format line")
+    return fmt, elements, lines
+
+
+def _skip_binary(f: BinaryIO, el: _Element, endian: str) -> None:
+    """Move past an element that comes before the vertices (rare: most files put them first)."""
+    if all(count is None for _, _, count in el.props):
+        f.seek(el.count * sum(np.dtype(code).itemsize for _, code, _ in el.props), os.SEEK_CUR)
+        return
+    for _ in range(el.count):  # lists have per-item lengths: walk the items
+        for _, code, count in el.props:
+            size = np.dtype(code).itemsize
+            if count is not None:
+                raw = f.read(np.dtype(count).itemsize)
+                if not raw:
+                    return  # truncated; reading the vertices will say so
+                size *= int(np.frombuffer(raw, endian + count)[0])
+            f.seek(size, os.SEEK_CUR)
+
+
+def _read_ply(path: Path) -> PointCloud:
+    """The ``vertex`` element of a PLY file (ASCII, binary little or big endian).
+
+    Every scalar vertex property other than x y z becomes an attribute, keeping its type; other
+    elements (faces, edges, ...) are dropped with a note.
+    """
+    with open(path, "rb") as f:
+        fmt, elements, header_lines = _read_ply_header(f, path)
+        names = [el.name for el in elements]
+        if "vertex" not in names:
+            raise _fail(path, "PLY file has no 'vertex' element")
+        vertex = elements[names.index("vertex")]
+        props = [p for p, _, _ in vertex.props]
+        if not {"x", "y", "z"} <= set(props):
+            raise _fail(path, "PLY vertex element lacks x, y or z properties")
+        if any(count is not None for _, _, count in vertex.props):
+            raise _fail(path, "PLY vertex element has list properties, which are not supported")
+        if len(set(props)) != len(props):
+            raise _fail(path, "PLY vertex element has duplicate property names")
+        if vertex.count == 0:
+            raise _fail(path, "no points in the file")
+        before = elements[: names.index("vertex")]
+        endian = _PLY_ENDIAN[fmt]
+        if endian is None:
+            line = header_lines
+            for el in before:  # one item per line in ASCII PLY
+                for _ in range(el.count):
+                    if not f.readline():
+                        break  # truncated; the vertex lines below will say so
+                line += el.count
+            rows = []
+            for _ in range(vertex.count):  # a loop that stops at the end of a truncated file
+                row = f.readline()
+                if not row:
+                    raise _fail(path, f"truncated PLY file: {len(rows)} of {vertex.count} "
+                                      "vertex lines present")
+                rows.append(row)
+            try:
+                text = b"".join(rows).decode("ascii").splitlines()
+            except UnicodeDecodeError:
+                raise _fail(path, "PLY ASCII vertex data is not text") from None
+            table = _parse_table(text, path, line + 1, None, None)
+            if table.shape != (vertex.count, len(props)):
+                raise _fail(path, f"PLY ASCII vertex lines should have {len(props)} values each")
+            columns = {p: table[:, i].astype(code) for i, (p, code, _) in enumerate(vertex.props)}
+        else:
+            for el in before:
+                _skip_binary(f, el, endian)
+            dtype = np.dtype([(p, endian + code) for p, code, _ in vertex.props])
+            size = vertex.count * dtype.itemsize
+            left = max(os.fstat(f.fileno()).st_size - f.tell(), 0)
+            if left < size:  # checked first: a bogus count must not become a huge read
+                raise _fail(path, f"truncated PLY file: {left // dtype.itemsize} of "
+                                  f"{vertex.count} vertices present")
+            data = np.frombuffer(f.read(size), dtype)
+            columns = {p: data[p].astype(code) for p, code, _ in vertex.props}  # native order
+    points = np.column_stack([columns.pop(c).astype(np.float64) for c in "xyz"])
+    xtype = dict((p, code) for p, code, _ in vertex.props)["x"]
+    notes = [f"dropped PLY element '{el.name}' ({el.count} items): only points are written"
+             for el in elements if el is not vertex]
+    return PointCloud(points, columns, np.dtype(np.float32 if xtype == "f4" else np.float64),
+                      notes)
+
+
+def _ply_code(dtype: np.dtype) -> str:
+    """The PLY type a numpy dtype is stored as (PLY has no 64-bit integers or booleans)."""
+    if dtype.kind == "b":
+        return "u1"
+    code = f"{dtype.kind}{dtype.itemsize}"
+    if code in _PLY_NAMES:
+        return code
+    return "f4" if dtype.kind == "f" and dtype.itemsize < 4 else "f8"
+
+
+def _write_ply(f: BinaryIO, cloud: PointCloud, ascii: bool) -> list[str]:
+    columns = [(n, a.astype(_ply_code(a.dtype))) for n, a in _columns(cloud)]
+    header = ["ply", f"format {'ascii' if ascii else 'binary_little_endian'} 1.0",
+              "comment written by nglo-rt", f"element vertex {len(cloud.points)}"]
+    header += [f"property {_PLY_NAMES[_ply_code(a.dtype)]} {n}" for n, a in columns]
+    f.write(("\n".join(header) + "\nend_header\n").encode("ascii"))
+    if ascii:
+        _write_rows(f, columns, " ")
+    else:
+        records = np.empty(len(cloud.points), [(n, "<" + _ply_code(a.dtype)) for n, a in columns])
+        for n, a in columns:
+            records[n] = a
+        f.write(records.tobytes())
+    return []
+
+
+# ---------------------------------------------------------------------------------------- NPY
+
+def _read_npy(path: Path) -> PointCloud:
+    """An (N, 3) or (N, >=3) numeric array; columns after x y z become ``field3``, ..."""
+    with open(path, "rb") as f:
+        if f.read(6) != b"\x93NUMPY":
+            raise _fail(path, "not a .npy file")
+    try:  # mapped then copied: a truncated file fails here instead of allocating its claimed size
+        a = np.array(np.load(path, mmap_mode="r", allow_pickle=False))
+    except (ValueError, OSError, EOFError) as exc:
+        raise _fail(path, f"unreadable or truncated .npy file ({_first_line(exc)})") from None
+    if a.dtype.kind not in "iuf":
+        raise _fail(path, f"the array must be numeric (integer or float), got dtype {a.dtype}")
+    if a.ndim != 2 or a.shape[1] < 3:
+        raise _fail(path, f"the array must have shape (N, 3) or (N, >=3), got {a.shape}")
+    if a.shape[0] == 0:
+        raise _fail(path, "no points in the file")
+    attributes = {f"field{i}": np.ascontiguousarray(a[:, i]) for i in range(3, a.shape[1])}
+    coord = np.dtype(np.float32 if a.dtype == np.float32 else np.float64)
+    return PointCloud(np.ascontiguousarray(a[:, :3], dtype=np.float64), attributes, coord)
+
+
+def _write_npy(f: BinaryIO, cloud: PointCloud) -> list[str]:
+    columns = _columns(cloud)
+    # The narrowest float holding every column exactly (float32 only for float32 clouds).
+    dtype = np.result_type(np.float32, *[a.dtype for _, a in columns])
+    np.save(f, np.column_stack([a.astype(dtype) for _, a in columns]), allow_pickle=False)
+    return []
+
+
+# ---------------------------------------------------------------------------------------- LAS
+
+def _laspy(path: Path, doing: str) -> Any:
+    try:
+        import laspy
+    except ImportError:
+        raise _fail(path, f"{doing} LAS/LAZ needs the optional laspy package: "
+                          f"{_LASPY_HINT}") from None
+    if path.suffix.lower() == ".laz" and not laspy.LazBackend.detect_available():
+        raise _fail(path, f"{doing} .laz needs a LAZ backend: pip install 'laspy[lazrs]'")
+    return laspy
+
+
+def _read_las(path: Path) -> PointCloud:
+    """Scaled x y z and every other LAS dimension (standard and extra) as attributes."""
+    laspy = _laspy(path, "reading")
+    try:
+        las = laspy.read(path)
+    except OSError:
+        raise
+    except Exception as exc:  # laspy raises assorted types for damaged files
+        raise _fail(path, f"unreadable LAS file ({_first_line(exc)})") from None
+    if len(las.points) == 0:
+        raise _fail(path, "no points in the file")
+    points = np.column_stack([np.asarray(las.x), np.asarray(las.y), np.asarray(las.z)])
+    attributes, notes = {}, []
+    for name in las.point_format.dimension_names:
+        if name in ("X", "Y", "Z"):
+            continue
+        values = np.asarray(las[name])
+        if values.ndim != 1:
+            notes.append(f"dropped LAS dimension '{name}': it has several values per point")
+            continue
+        attributes[name] = values.copy()
+    h = las.header
+    meta = {"point_format": h.point_format.id, "version": str(h.version),
+            "scales": np.array(h.scales), "offsets": np.array(h.offsets)}
+    return PointCloud(points.astype(np.float64), attributes, notes=notes, las=meta)
+
+
+def _write_las(f: BinaryIO, cloud: PointCloud, path: Path) -> list[str]:
+    """LAS/LAZ keeping a LAS input's point format, scales and offsets; attributes matching a
+    standard dimension go there when they fit exactly, the others become extra dimensions."""
+    laspy = _laspy(path, "writing")
+    meta = cloud.las or {}
+    header = laspy.LasHeader(point_format=meta.get("point_format", 0), version=meta.get("version"))
+    if "scales" in meta:
+        header.scales, header.offsets = meta["scales"], meta["offsets"]
+    else:  # fine enough that the int32 grid spans the cloud: about 9 digits
+        low = cloud.points.min(axis=0)
+        extent = max(float((cloud.points.max(axis=0) - low).max()), 1e-6)
+        header.offsets = low
+        header.scales = np.full(3, 10.0 ** np.ceil(np.log10(extent / 2e9)))
+    las = laspy.LasData(header)
+    las.x, las.y, las.z = cloud.points[:, 0], cloud.points[:, 1], cloud.points[:, 2]
+    standard = set(header.point_format.standard_dimension_names) - {"X", "Y", "Z"}
+    extras, notes = [], []
+    for name, values in cloud.attributes.items():
+        if name in standard:
+            default = np.asarray(las[name]).copy()
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")  # lossy casts are caught by the check below
+                    las[name] = values
+                if np.array_equal(np.asarray(las[name]), values):
+                    continue
+            except (ValueError, TypeError, OverflowError):
+                pass
+            las[name] = default  # does not fit the LAS field: keep it as an extra dimension
+            notes.append(f"attribute '{name}' does not fit LAS's own field; written as extra "
+                         f"dimension 'extra_{name}'")
+            name = "extra_" + name
+        extras.append((name, values))
+    try:
+        if extras:
+            las.add_extra_dims([laspy.ExtraBytesParams(n, type=_las_type(v.dtype))
+                                for n, v in extras])
+            for name, values in extras:
+                las[name] = values.astype(_las_type(values.dtype))
+        las.write(f, do_compress=path.suffix.lower() == ".laz")
+    except OSError:
+        raise
+    except Exception as exc:  # e.g. an attribute name LAS cannot hold (over 32 characters)
+        raise _fail(path, f"cannot write LAS ({_first_line(exc)})") from None
+    return notes
+
+
+def _las_type(dtype: np.dtype) -> np.dtype:
+    """LAS extra bytes take 1 to 8 byte ints and float32/float64."""
+    if dtype.kind == "b":
+        return np.dtype(np.uint8)
+    if dtype.kind == "f":
+        return np.dtype(np.float32 if dtype.itemsize <= 4 else np.float64)
+    return dtype
+
