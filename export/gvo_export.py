@@ -32,14 +32,14 @@ def load_net(weights: Path) -> GvoNet:
 
 def export(net: GvoNet, out_dir: Path) -> tuple[Path, Path]:
     out_dir.mkdir(parents=True, exist_ok=True)
-    m, h = net.shape.m, net.shape.head
+    m, h, f = net.shape.m, net.shape.head, net.shape.inputs
     enc_path, head_path = out_dir / "gvo_encoder.onnx", out_dir / "gvo_head.onnx"
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation notice
         torch.onnx.export(
-            GvoEncoder(net), (torch.zeros(2, m, 3),), str(enc_path),
-            input_names=["patch"], output_names=["code", "scores"],
-            dynamic_axes={"patch": {0: "P"}, "code": {0: "P"}, "scores": {0: "P"}},
+            GvoEncoder(net), (torch.zeros(2, m, f),), str(enc_path),
+            input_names=["features"], output_names=["code", "scores"],
+            dynamic_axes={"features": {0: "P"}, "code": {0: "P"}, "scores": {0: "P"}},
             opset_version=OPSET, do_constant_folding=True, dynamo=False)
         torch.onnx.export(
             GvoHead(net), (torch.zeros(2, h), torch.zeros(2, 4, 3)), str(head_path),
@@ -69,8 +69,7 @@ def main(argv=None) -> int:
         "runtime": {"candidates": args.candidates or _core.GVO_DEFAULTS["candidates"],
                     "spread_deg": args.spread_deg or _core.GVO_DEFAULTS["spread_deg"],
                     "score_power": _core.GVO_DEFAULTS["score_power"],
-                    "selection": "score-weighted plane, then least squares on cos(angle) of "
-                                 "candidates in a cap around it"},
+                    "selection": ["solve", "argmin", "plane"][_core.GVO_DEFAULTS["selection"]]},
         "files": {"encoder": enc.name, "head": head.name},
         "parameters": sum(p.numel() for p in net.parameters()),
         "onnx_opset": OPSET,

@@ -6,8 +6,8 @@ features before the final max-pool, and an angle head over candidate vectors. Th
 in two for inference (see export/gvo_export.py): ``encode`` once per patch, ``head`` per
 candidate, so the patch is never re-encoded for more candidates.
 
-Inputs live in the patch frame built by ``nglo_rt._core.build_patches``: the query point at the
-origin, radius 1, z = the patch's PCA normal.
+Inputs are the per-point features of ``nglo_rt._core.PatchBuilder`` patches (patch frame: the
+query point at the origin, z = the patch's PCA normal facing the coarse normal).
 """
 
 from __future__ import annotations
@@ -20,9 +20,11 @@ from torch import nn
 
 @dataclasses.dataclass(frozen=True)
 class GvoShape:
-    near: int = 32  # patch: the nearest points (query included) ...
-    far: int = 32  # ... plus this many spread over ranks near .. reach - 1
-    reach: int = 192
+    # Patch levels (nglo_rt._core.PatchBuilder): counts[l] nearest points of a 1/factors[l]
+    # subsample of the cloud; level 0 is the cloud itself.
+    counts: tuple = (32, 16, 16)
+    factors: tuple = (1, 8, 64)
+    inputs: int = 5  # per-point features (kPatchFeatures): level-scaled xyz, |p|, level id
     point: int = 32  # first per-point layer
     feature: int = 48  # per-point feature width (second layer, context, code)
     query: int = 32  # candidate-vector branch width
@@ -32,10 +34,12 @@ class GvoShape:
 
     @property
     def m(self) -> int:
-        return self.near + self.far
+        return int(sum(self.counts))
 
     def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
+        d = dataclasses.asdict(self)
+        d["counts"], d["factors"] = list(self.counts), list(self.factors)
+        return d
 
 
 class GvoNet(nn.Module):
@@ -46,7 +50,7 @@ class GvoNet(nn.Module):
         # w(0) ~ 0.98, w(1) ~ 0.27: start near-uniform, let training sharpen it.
         self.dist_a = nn.Parameter(torch.tensor(5.0))
         self.dist_b = nn.Parameter(torch.tensor(4.0))
-        self.pt1 = nn.Linear(3, shape.point)
+        self.pt1 = nn.Linear(shape.inputs, shape.point)
         self.pt2 = nn.Linear(shape.point, f)
         self.mix_local = nn.Linear(f, f)
         self.mix_global = nn.Linear(f, f, bias=False)
@@ -58,11 +62,11 @@ class GvoNet(nn.Module):
         self.h2 = nn.Linear(h, h // 2)
         self.h3 = nn.Linear(h // 2, 1)
 
-    def encode(self, patch: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """patch (B, m, 3) -> (head input (B, head), inlier scores (B, m) in (0.01, 1.01))."""
-        x = torch.relu(self.pt2(torch.relu(self.pt1(patch))))
+    def encode(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """features (B, m, inputs) -> (head input (B, head), inlier scores (B, m) in (0.01, 1.01))."""
+        x = torch.relu(self.pt2(torch.relu(self.pt1(features))))
         if self.shape.distance_weights:
-            r = torch.linalg.vector_norm(patch, dim=-1, keepdim=True)
+            r = features[..., 3:4]  # distance from the query point, common scale
             x = x * torch.sigmoid(self.dist_b - self.dist_a * r)
         context = x.max(dim=1).values
         h = torch.relu(self.mix_local(x) + self.mix_global(context).unsqueeze(1))
@@ -78,8 +82,8 @@ class GvoNet(nn.Module):
         z = torch.relu(code.unsqueeze(1) + self.h1_query(qf))
         return self.h3(torch.relu(self.h2(z))).squeeze(-1)
 
-    def forward(self, patch: torch.Tensor, candidates: torch.Tensor):
-        code, scores = self.encode(patch)
+    def forward(self, features: torch.Tensor, candidates: torch.Tensor):
+        code, scores = self.encode(features)
         return self.head(code, candidates), scores
 
 
@@ -90,8 +94,8 @@ class GvoEncoder(nn.Module):
         super().__init__()
         self.net = net
 
-    def forward(self, patch: torch.Tensor):
-        return self.net.encode(patch)
+    def forward(self, features: torch.Tensor):
+        return self.net.encode(features)
 
 
 class GvoHead(nn.Module):

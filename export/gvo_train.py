@@ -23,7 +23,6 @@ import numpy as np
 import torch
 
 from nglo_rt import _core
-from nglo_rt._patches import patch_ranks
 from nglo_rt._select import argmin_candidate, solve_from_angles, weighted_plane_normals
 from nglo_rt.bench import datasets
 
@@ -36,6 +35,7 @@ INFER_K = _core.GVO_DEFAULTS["candidates"]
 INFER_SPREAD = math.radians(_core.GVO_DEFAULTS["spread_deg"])
 INFER_SCORE_POWER = _core.GVO_DEFAULTS["score_power"]
 SCORE_POWERS = (1, 2, 4)
+PLANE_WEIGHT = 2.0  # the plane's angle (radians) is what inference uses: weigh it above the rest
 
 
 def unoriented_angle(v: torch.Tensor, n: torch.Tensor) -> torch.Tensor:
@@ -61,8 +61,9 @@ def cone_around(axis: torch.Tensor, max_angle: torch.Tensor, gen) -> torch.Tenso
     return torch.cos(t) * axis + torch.sin(t) * tangent
 
 
-def augment(patch: torch.Tensor, normal: torch.Tensor, gen):
-    """Random turn about the patch normal and a random half-turn about x (z -> -z)."""
+def augment(patch: torch.Tensor, features: torch.Tensor, normal: torch.Tensor, gen):
+    """Random turn about the patch normal and a random half-turn about x (z -> -z), applied to
+    the patch, the features' coordinates and the normal alike."""
     b = patch.shape[0]
     phi = torch.rand(b, generator=gen) * 2 * math.pi
     c, s = torch.cos(phi), torch.sin(phi)
@@ -71,7 +72,9 @@ def augment(patch: torch.Tensor, normal: torch.Tensor, gen):
     rot[:, 0, 0], rot[:, 0, 1] = c, -s
     rot[:, 1, 0], rot[:, 1, 1] = s * flip, c * flip
     rot[:, 2, 2] = flip
-    return patch @ rot.transpose(1, 2), (rot @ normal.unsqueeze(-1)).squeeze(-1)
+    rt = rot.transpose(1, 2)
+    features = torch.cat([features[..., :3] @ rt, features[..., 3:]], dim=-1)
+    return patch @ rt, features, (rot @ normal.unsqueeze(-1)).squeeze(-1)
 
 
 def candidates_for(normal: torch.Tensor, k: int, gen) -> torch.Tensor:
@@ -88,9 +91,13 @@ def candidates_for(normal: torch.Tensor, k: int, gen) -> torch.Tensor:
     return torch.cat([uniform, cone_around(z, cap, gen), cone_around(normal, near, gen)], dim=1)
 
 
-def inlier_target(patch: torch.Tensor, normal: torch.Tensor) -> torch.Tensor:
-    """exp(-d^2 / rho): d = distance of each patch point to the true tangent plane at the query."""
-    d2 = ((patch * normal.unsqueeze(1)).sum(-1)) ** 2
+def inlier_target(patch: torch.Tensor, normal: torch.Tensor, core: int) -> torch.Tensor:
+    """exp(-d^2 / rho): d = distance of each patch point to the true tangent plane. The plane has
+    the true normal and passes through the mean of the level-0 core along it: the query point
+    itself is noisy, and a plane through it would teach the scores to favour near points even
+    where noise calls for the wide ring."""
+    h = (patch * normal.unsqueeze(1)).sum(-1)
+    d2 = (h - h[:, :core].mean(dim=1, keepdim=True)) ** 2
     rho = torch.clamp(0.3 * d2.mean(dim=1, keepdim=True), min=0.05**2)
     return torch.exp(-d2 / rho)
 
@@ -125,7 +132,7 @@ def validate(net: GvoNet, val: PatchSet, threads: int, limit: int = 6000) -> dic
     idx = np.linspace(0, len(val) - 1, min(limit, len(val))).astype(int)
     patches, truth = val.patches[idx], val.normals[idx]
     z = np.tile(np.array([0, 0, 1], np.float32), (len(idx), 1))
-    code, scores = net.encode(torch.from_numpy(patches))
+    code, scores = net.encode(torch.from_numpy(val.features[idx]))
     scores = scores.numpy()
     out = {"val_rmse_pca": rmse_deg(z, truth)}
     for power in SCORE_POWERS:
@@ -144,16 +151,16 @@ def validate(net: GvoNet, val: PatchSet, threads: int, limit: int = 6000) -> dic
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", default="export/runs/gvo")
-    ap.add_argument("--near", type=int, default=GvoShape.near)
-    ap.add_argument("--far", type=int, default=GvoShape.far)
-    ap.add_argument("--reach", type=int, default=GvoShape.reach)
+    ap.add_argument("--counts", type=int, nargs="+", default=list(GvoShape.counts))
+    ap.add_argument("--factors", type=int, nargs="+", default=list(GvoShape.factors))
     ap.add_argument("--no-distance-weights", action="store_true")
     ap.add_argument("--no-inlier-score", action="store_true")
     ap.add_argument("--steps", type=int, default=6000)
     ap.add_argument("--batch", type=int, default=256)
     ap.add_argument("--candidates", type=int, default=24, help="training candidates per patch")
     ap.add_argument("--lr", type=float, default=2e-3)
-    ap.add_argument("--per-cloud", type=int, default=2000, help="patches per training cloud")
+    ap.add_argument("--per-cloud", type=int, default=1600,
+                    help="patches per 100k-point training cloud (20k-point clouds give a fifth)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--checkpoint-every", type=int, default=250)
@@ -168,15 +175,14 @@ def main(argv=None) -> int:
     torch.manual_seed(args.seed)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    shape = GvoShape(near=args.near, far=args.far, reach=args.reach, distance_weights=not args.no_distance_weights,
+    shape = GvoShape(counts=tuple(args.counts), factors=tuple(args.factors), distance_weights=not args.no_distance_weights,
                      inlier_score=not args.no_inlier_score)
-    ranks = tuple(int(r) for r in patch_ranks(shape.near, shape.far, shape.reach))
-    tag = f"{shape.near}_{shape.far}_{shape.reach}"
+    tag = "_".join(map(str, shape.counts)) + "-" + "_".join(map(str, shape.factors))
     cache = Path(args.patch_cache) if args.patch_cache else out.parent / f"patches_{tag}.npz"
     t_data = time.time()
-    data = cached_patch_set(cache, ranks=ranks, per_cloud=args.per_cloud, seed=args.seed,
+    data = cached_patch_set(cache, counts=shape.counts, factors=shape.factors, per_cloud=args.per_cloud, seed=args.seed,
                             mesh_dir=args.mesh_dir, threads=args.threads)
-    shape_of = np.array([n.split("/")[0] for n in data.names])
+    shape_of = np.array([n.split("/")[0] for n in data.names])  # names: shape/category/size
     is_val = np.isin(shape_of[data.cloud], VAL_SHAPES)
     train, val = data.subset(~is_val), data.subset(is_val)
     print(f"patches: {len(train)} train, {len(val)} val (held out: {', '.join(VAL_SHAPES)}), "
@@ -200,6 +206,7 @@ def main(argv=None) -> int:
     run_args = {k: v for k, v in vars(args).items() if k not in ("checkpoint_every", "finalize")}
     sched = lambda s: 0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * s / args.steps))
     patches_t = torch.from_numpy(train.patches)
+    features_t = torch.from_numpy(train.features)
     normals_t = torch.from_numpy(train.normals)
     log = open(out / "log.jsonl", "a")
     t0 = time.time() - wall
@@ -210,15 +217,15 @@ def main(argv=None) -> int:
         for g in opt.param_groups:
             g["lr"] = args.lr * sched(step)
         pick = torch.randint(len(train), (args.batch,), generator=gen)
-        patch, normal = augment(patches_t[pick], normals_t[pick], gen)
+        patch, features, normal = augment(patches_t[pick], features_t[pick], normals_t[pick], gen)
         cand = candidates_for(normal, args.candidates, gen)
-        pred, score = net(patch, cand)
+        pred, score = net(features, cand)
         target = unoriented_angle(cand, normal.unsqueeze(1))
         loss_angle = (pred - target).abs().mean()
-        loss_score = ((score - inlier_target(patch, normal)) ** 2).mean()
+        loss_score = ((score - inlier_target(patch, normal, shape.counts[0])) ** 2).mean()
         plane = plane_normal(patch, score**INFER_SCORE_POWER)
         loss_plane = unoriented_angle(plane, normal).mean()
-        loss = 0.5 * loss_angle + loss_score + loss_plane
+        loss = 0.5 * loss_angle + loss_score + PLANE_WEIGHT * loss_plane
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -251,7 +258,7 @@ def main(argv=None) -> int:
         "data": {"train_clouds": sorted({train.names[c] for c in np.unique(train.cloud)}),
                  "val_shapes": list(VAL_SHAPES), "train_patches": len(train),
                  "val_patches": len(val), "categories": list(datasets.CATEGORIES),
-                 "points_per_cloud": 100_000},
+                 "points_per_cloud": [100_000, 20_000]},
         "validation": final,
     }
     (out / "record.json").write_text(json.dumps(record, indent=1))

@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 from nglo_rt import _core
-from nglo_rt._patches import patch_ranks
 from nglo_rt._select import argmin_candidate, solve_from_angles, weighted_plane_normals
 
 
@@ -25,94 +24,100 @@ def _random_rotation(seed):
     return q if np.linalg.det(q) > 0 else -q
 
 
+def _builder(pts, counts, factors=None):
+    return _core.PatchBuilder(_core.KnnIndex(pts), list(counts), list(factors or [1] * len(counts)))
+
+
 def test_patches_match_brute_force_neighbours_in_an_orthonormal_frame():
     pts = _wavy_surface(1500, 0)
     m = 24
-    patches, frames, radii = _core.build_patches(_core.KnnIndex(pts), np.arange(m), None, None, 1)
+    patches, features, frames = _builder(pts, [m]).build(np.arange(1500), None, 1)
     assert patches.shape == (1500, m, 3) and patches.dtype == np.float32
+    assert features.shape == (1500, m, 5)
     for i in (0, 17, 903):
         d = np.linalg.norm(pts - pts[i], axis=1)
         nearest = np.argsort(d, kind="stable")[:m]
         R = frames[i].astype(np.float64)
         np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-5)
         assert np.linalg.det(R) == pytest.approx(1.0, abs=1e-5)
-        assert radii[i] == pytest.approx(d[nearest[-1]], rel=1e-5)
-        expected = (pts[nearest] - pts[i]) @ R.T / radii[i]
+        expected = (pts[nearest] - pts[i]) @ R.T / d[nearest[-1]]
         np.testing.assert_allclose(patches[i], expected, atol=1e-5)
     np.testing.assert_array_equal(patches[:, 0], 0.0)  # the point itself comes first
     r = np.linalg.norm(patches, axis=2)
     assert np.all(np.diff(r, axis=1) >= -1e-5) and np.allclose(r[:, -1], 1.0, atol=1e-5)
 
 
+def test_levels_reach_further_and_features_rescale_each_level():
+    pts = _wavy_surface(20000, 11)
+    counts, factors = [16, 8, 8], [1, 8, 64]
+    patches, features, _ = _builder(pts, counts, factors).build(np.arange(0, 20000, 97), None, 2)
+    r = np.linalg.norm(patches, axis=2)
+    blocks = np.split(np.arange(32), np.cumsum(counts)[:-1])
+    reach = [r[:, b].max(axis=1) for b in blocks]
+    assert np.all(reach[0] < reach[1]) and np.all(reach[1] < reach[2])
+    np.testing.assert_allclose(reach[2], 1.0, atol=1e-5)  # scaled by the farthest point
+    for level, b in enumerate(blocks):
+        np.testing.assert_allclose(np.linalg.norm(features[:, b, :3], axis=2).max(axis=1), 1.0, atol=1e-5)
+        np.testing.assert_allclose(features[:, b, 4], level / 2)
+    np.testing.assert_allclose(features[:, :, 3], r, atol=1e-6)
+    # A level's points are ascending in distance and lie on the cloud.
+    assert np.all(np.diff(r[:, blocks[1]], axis=1) >= -1e-5)
+
+
 def test_patch_normal_is_the_pca_axis_on_the_requested_side():
     pts = _wavy_surface(1200, 1)
+    builder = _builder(pts, [32])
     sides = np.tile(np.float32([0, 0, -1]), (1200, 1))
-    _, frames, _ = _core.build_patches(_core.KnnIndex(pts), np.arange(32), None, sides, 2)
+    patches, _, frames = builder.build(np.arange(1200), sides, 2)
     assert np.all(frames[:, 2, 2] < 0)
-    _, frames_up, _ = _core.build_patches(_core.KnnIndex(pts), np.arange(32), None, -sides, 2)
+    _, _, frames_up = builder.build(np.arange(1200), -sides, 2)
     assert np.all(frames_up[:, 2, 2] > 0)
-    # Patch spread is smallest along the patch normal.
-    patches, _, _ = _core.build_patches(_core.KnnIndex(pts), np.arange(32), None, sides, 2)
-    var = patches.var(axis=1)
+    var = patches.var(axis=1)  # the patch spreads least along its normal
     assert np.all(var[:, 2] <= var[:, 0] + 1e-7) and np.all(var[:, 2] <= var[:, 1] + 1e-7)
 
 
 def test_patches_are_invariant_to_rotation_translation_and_scale():
-    pts = _wavy_surface(2000, 2)
-    sides = np.tile(np.float32([0, 0, 1]), (2000, 1))
+    pts = _wavy_surface(4000, 2)
+    sides = np.tile(np.float32([0, 0, 1]), (4000, 1))
     R = _random_rotation(3)
     moved = (pts @ R.T) * 7.5 + [1e5, -3e5, 2e5]
-    a, fa, _ = _core.build_patches(_core.KnnIndex(pts), np.arange(32), None, sides, 2)
-    b, fb, _ = _core.build_patches(_core.KnnIndex(moved), np.arange(32), None,
-                                   np.ascontiguousarray(sides @ R.T.astype(np.float32)), 2)
+    rows = np.arange(0, 4000, 7)
+    a, fa, ra = _builder(pts, [24, 8], [1, 8]).build(rows, sides, 2)
+    b, fb, rb = _builder(moved, [24, 8], [1, 8]).build(
+        rows, np.ascontiguousarray(sides @ R.T.astype(np.float32)), 2)
     np.testing.assert_allclose(a, b, atol=2e-4)
-    np.testing.assert_allclose(fa @ R.T, fb, atol=2e-4)
+    np.testing.assert_allclose(fa, fb, atol=2e-4)
+    np.testing.assert_allclose(ra @ R.T, rb, atol=2e-4)
 
 
-def test_listed_rows_equal_the_full_pass_and_threads_do_not_matter():
+def test_listed_rows_any_order_and_threads_give_the_same_patches():
     pts = _wavy_surface(1000, 4)
-    index = _core.KnnIndex(pts)
-    full, ff, _ = _core.build_patches(index, np.arange(16), None, None, 1)
+    builder = _builder(pts, [16, 8], [1, 4])
+    full, ff, fr = builder.build(np.arange(1000), None, 1)
     rows = np.array([999, 3, 3, 500], np.int64)
-    part, pf, _ = _core.build_patches(index, np.arange(16), rows, None, 2)
+    part, pf, pr = builder.build(rows, None, 2)
     np.testing.assert_array_equal(part, full[rows])
     np.testing.assert_array_equal(pf, ff[rows])
-    np.testing.assert_array_equal(_core.build_patches(index, np.arange(16), None, None, 2)[0], full)
+    np.testing.assert_array_equal(builder.build(np.arange(1000), None, 2)[0], full)
 
 
-def test_sparse_ranks_pick_those_neighbours_and_scale_by_the_last():
-    pts = _wavy_surface(2000, 9)
-    ranks = patch_ranks(8, 8, 64)
-    index = _core.KnnIndex(pts)
-    dense, fd, rd = _core.build_patches(index, np.arange(64), np.array([11]), None, 1)
-    sparse, fs, rs = _core.build_patches(index, ranks, np.array([11]), None, 1)
-    d = np.sort(np.linalg.norm(pts - pts[11], axis=1))
-    assert rs[0] == pytest.approx(d[ranks[-1]], rel=1e-5)
-    # Same neighbours as the dense patch's rows at those ranks, in the sparse patch's own frame.
-    world_dense = dense[0] @ fd[0] * rd[0]
-    world_sparse = sparse[0] @ fs[0] * rs[0]
-    np.testing.assert_allclose(world_sparse, world_dense[ranks], atol=1e-5)
-
-
-def test_patch_ranks_are_a_dense_core_and_an_even_ring():
-    r = patch_ranks(32, 32, 192)
-    assert r.tolist()[:32] == list(range(32)) and r[-1] == 191 and len(r) == 64
-    assert np.all(np.diff(r) > 0)
-    with pytest.raises(ValueError):
-        patch_ranks(32, 32, 50)
-
-
-@pytest.mark.parametrize("ranks, message", [
-    (np.arange(2), "patch size m"),
-    (np.arange(1, 9), r"ranks\[0\] must be 0"),
-    (np.array([0, 3, 3, 5]), "strictly ascending"),
-    (np.arange(1001), "patch size m|reach"),
-    (np.array([0, 1, 1000]), "1001"),
+@pytest.mark.parametrize("counts, factors, n, message", [
+    ([2], [1], 100, "patches of 2 points"),
+    ([32, 32], [1], 1000, "equal length"),
+    ([32, 32], [1, 8], 200, "at least 256 points"),
+    ([16, 0], [1, 8], 1000, ">= 1"),
 ])
-def test_bad_patch_ranks_are_rejected(ranks, message):
-    index = _core.KnnIndex(_wavy_surface(1000, 5))
+def test_bad_patch_levels_are_rejected(counts, factors, n, message):
     with pytest.raises(ValueError, match=message):
-        _core.build_patches(index, ranks, None, None, 1)
+        _builder(_wavy_surface(n, 5), counts, factors)
+
+
+def test_bad_rows_and_sides_are_rejected():
+    builder = _builder(_wavy_surface(100, 6), [8])
+    with pytest.raises(ValueError, match=r"rows\[1\]"):
+        builder.build(np.array([0, 100]), None, 1)
+    with pytest.raises(ValueError, match="sides"):
+        builder.build(np.array([0]), np.zeros((99, 3), np.float32), 1)
 
 
 def test_weighted_plane_ignores_zero_weight_points_and_faces_up():
@@ -126,14 +131,6 @@ def test_weighted_plane_ignores_zero_weight_points_and_faces_up():
     n = weighted_plane_normals(patches, weights)[0]
     assert n[2] > 0
     np.testing.assert_allclose(n, [0, -np.sin(tilt), np.cos(tilt)], atol=1e-4)
-
-
-def test_bad_rows_and_sides_are_rejected():
-    index = _core.KnnIndex(_wavy_surface(100, 6))
-    with pytest.raises(ValueError, match=r"rows\[1\] = 100"):
-        _core.build_patches(index, np.arange(8), np.array([0, 100]), None, 1)
-    with pytest.raises(ValueError, match="sides"):
-        _core.build_patches(index, np.arange(8), None, np.zeros((99, 3), np.float32), 1)
 
 
 def test_cap_candidates_lie_in_the_cap_and_are_seeded():

@@ -47,12 +47,13 @@ def test_onnx_graphs_match_pytorch_on_identical_inputs():
     net = load_net(weights)
     refiner = GvoRefiner(num_threads=1)
     pts, normals = _sphere(3000, 0, noise=0.01)
-    patches, _, _ = _core.build_patches(_core.KnnIndex(pts), refiner.ranks, np.arange(500), None, 1)
+    builder = _core.PatchBuilder(_core.KnnIndex(pts), card["shape"]["counts"], card["shape"]["factors"])
+    _, features, _ = builder.build(np.arange(500), None, 1)
     cand = _core.cap_candidates(np.tile(np.float32([0, 0, 1]), (500, 1)), 9, 0.5, 3, 1)
-    code, scores = refiner.encode(patches)
+    code, scores = refiner.encode(features)
     angles = refiner.angles(code, cand)
     with torch.no_grad():
-        t_code, t_scores = net.encode(torch.from_numpy(patches))
+        t_code, t_scores = net.encode(torch.from_numpy(features))
         t_angles = net.head(t_code, torch.from_numpy(cand))
     np.testing.assert_allclose(code, t_code.numpy(), atol=1e-4, rtol=1e-4)
     np.testing.assert_allclose(scores, t_scores.numpy(), atol=1e-5)
@@ -82,7 +83,7 @@ def test_refinement_is_not_worse_than_pca_on_a_noisy_sphere():
 
 def test_too_few_points_for_refinement_name_the_fallback():
     pts, _ = _sphere(100, 3)
-    with pytest.raises(ValueError, match=r"at least 192 points.*refine=False"):
+    with pytest.raises(ValueError, match=r"at least 256 points.*refine=False"):
         nglo_rt.estimate(pts)
     assert nglo_rt.estimate(pts, refine=False).shape == (100, 3)
 
@@ -103,6 +104,15 @@ def test_estimator_serves_many_clouds_from_several_threads():
         t.join()
     for a, b in zip(got, expected):
         np.testing.assert_array_equal(a, b)
+
+
+def test_core_defaults_match_the_shipped_card():
+    card = load_card()
+    d = _core.GVO_DEFAULTS
+    assert card["shape"]["counts"] == d["counts"] and card["shape"]["factors"] == d["factors"]
+    assert card["runtime"]["candidates"] == d["candidates"]
+    assert card["runtime"]["spread_deg"] == d["spread_deg"]
+    assert card["runtime"]["score_power"] == d["score_power"]
 
 
 def test_selection_options_are_validated():

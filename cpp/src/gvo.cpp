@@ -12,26 +12,10 @@
 
 namespace nglo {
 
-std::vector<std::size_t> gvo_patch_ranks(std::size_t near, std::size_t far, std::size_t reach) {
-  if (near < 1 || reach < near + far)
-    throw std::invalid_argument("patch ranks need near >= 1 and reach >= near + far");
-  std::vector<std::size_t> r;
-  for (std::size_t j = 0; j < near; ++j) r.push_back(j);
-  for (std::size_t j = 0; j < far; ++j) {
-    // np.round(np.linspace(near, reach - 1, far)): round half to even, as numpy does.
-    const double t = far > 1 ? double(near) + double(reach - 1 - near) * double(j) / double(far - 1)
-                             : double(near);
-    r.push_back(static_cast<std::size_t>(std::nearbyint(t)));
-  }
-  for (std::size_t j = 1; j < r.size(); ++j)
-    if (r[j] <= r[j - 1]) throw std::invalid_argument("patch ranks collide; increase reach");
-  return r;
-}
-
 struct GvoRefiner::Impl {
   GvoOptions options;
   int threads;
-  std::vector<std::size_t> ranks;
+  std::size_t m = 0;
   std::size_t code = 0;
   std::unique_ptr<detail::OrtModel> encoder, head;
 };
@@ -40,7 +24,9 @@ GvoRefiner::GvoRefiner(const GvoOptions& options, int num_threads) : impl_(new I
   Impl& s = *impl_;
   s.options = options;
   s.threads = resolve_threads(num_threads);
-  s.ranks = gvo_patch_ranks(options.near, options.far, options.reach);
+  if (options.counts.empty() || options.counts.size() != options.factors.size())
+    throw std::invalid_argument("GvoOptions: counts and factors must be non-empty, of equal length");
+  for (std::size_t c : options.counts) s.m += c;
   if (options.candidates < 3 && options.selection == 0)
     throw std::invalid_argument("the least-squares selection needs at least 3 candidates");
   if (options.selection < 0 || options.selection > 2)
@@ -49,7 +35,7 @@ GvoRefiner::GvoRefiner(const GvoOptions& options, int num_threads) : impl_(new I
   if (options.model_dir.empty()) throw std::invalid_argument("GvoOptions.model_dir is empty");
   const OrtApi& api = detail::ort_api(options.onnxruntime_library);
   s.encoder = std::make_unique<detail::OrtModel>(api, options.model_dir + "/gvo_encoder.onnx",
-                                                 s.threads, std::vector<std::string>{"patch"},
+                                                 s.threads, std::vector<std::string>{"features"},
                                                  std::vector<std::string>{"code", "scores"});
   s.head = std::make_unique<detail::OrtModel>(api, options.model_dir + "/gvo_head.onnx", s.threads,
                                               std::vector<std::string>{"code", "candidates"},
@@ -63,11 +49,13 @@ GvoRefiner::~GvoRefiner() = default;
 
 const GvoOptions& GvoRefiner::options() const { return impl_->options; }
 std::size_t GvoRefiner::code_size() const { return impl_->code; }
+std::size_t GvoRefiner::patch_size() const { return impl_->m; }
+std::size_t GvoRefiner::min_points() const { return 4 * impl_->m; }
 
-void GvoRefiner::encode(const float* patches, std::size_t count, float* code, float* scores) const {
-  const auto m = static_cast<std::int64_t>(impl_->ranks.size());
+void GvoRefiner::encode(const float* features, std::size_t count, float* code, float* scores) const {
+  const auto m = static_cast<std::int64_t>(impl_->m);
   const auto c = static_cast<std::int64_t>(count);
-  impl_->encoder->run({{const_cast<float*>(patches), {c, m, 3}}},
+  impl_->encoder->run({{const_cast<float*>(features), {c, m, std::int64_t(kPatchFeatures)}}},
                       {{code, {c, std::int64_t(impl_->code)}}, {scores, {c, m}}});
 }
 
@@ -82,14 +70,16 @@ void GvoRefiner::angles(const float* code, const float* candidates, std::size_t 
 void GvoRefiner::refine(const KnnIndex& index, const float* coarse, std::uint64_t seed,
                         float* normals, float* confidence) const {
   const Impl& s = *impl_;
-  const std::size_t n = index.size(), m = s.ranks.size(), K = s.options.candidates;
-  if (n < s.options.reach)
-    throw std::invalid_argument("GVO needs at least " + std::to_string(s.options.reach) +
+  const std::size_t n = index.size(), m = s.m, K = s.options.candidates;
+  if (n < min_points())
+    throw std::invalid_argument("GVO needs at least " + std::to_string(min_points()) +
                                 " points, got " + std::to_string(n));
+  const PatchBuilder builder(index, s.options.counts, s.options.factors);
   if (coarse == nullptr || normals == nullptr) throw std::invalid_argument("null pointer passed to refine");
   const std::size_t chunk = std::min(s.options.chunk, n);
   std::vector<std::int64_t> rows(chunk);
-  std::vector<float> patches(chunk * m * 3), frames(chunk * 9), code(chunk * s.code),
+  std::vector<float> patches(chunk * m * 3), features(chunk * m * kPatchFeatures), frames(chunk * 9),
+      code(chunk * s.code),
       scores(chunk * m), centre(chunk * 3), cand(chunk * K * 3), ang(chunk * K), best(chunk * 3),
       own(chunk);
   const double spread = s.options.spread_deg * M_PI / 180.0;
@@ -99,9 +89,8 @@ void GvoRefiner::refine(const KnnIndex& index, const float* coarse, std::uint64_
   for (std::size_t begin = 0; begin < n; begin += chunk) {
     const std::size_t c = std::min(chunk, n - begin);
     for (std::size_t j = 0; j < c; ++j) rows[j] = static_cast<std::int64_t>(order[begin + j]);
-    build_patches(index, s.ranks.data(), m, rows.data(), c, coarse, s.threads, patches.data(),
-                  frames.data(), nullptr);
-    encode(patches.data(), c, code.data(), scores.data());
+    builder.build(rows.data(), c, coarse, s.threads, patches.data(), features.data(), frames.data());
+    encode(features.data(), c, code.data(), scores.data());
     detail::parallel_for(c, 256, s.threads, [&](std::size_t b, std::size_t e) {
       weighted_plane_normals(patches.data() + b * m * 3, scores.data() + b * m, e - b, m,
                              s.options.score_power, best.data() + 3 * b);
@@ -137,8 +126,8 @@ void GvoRefiner::refine(const KnnIndex& index, const float* coarse, std::uint64_
 void estimate_normals(const double* points, std::size_t n, const NglOptions& ngl,
                       const GvoRefiner& gvo, std::uint64_t seed, int num_threads, float* normals,
                       float* confidence) {
-  if (n < gvo.options().reach)  // fail before the NGL fit, not after it
-    throw std::invalid_argument("GVO needs at least " + std::to_string(gvo.options().reach) +
+  if (n < gvo.min_points())  // fail before the NGL fit, not after it
+    throw std::invalid_argument("GVO needs at least " + std::to_string(gvo.min_points()) +
                                 " points, got " + std::to_string(n));
   std::vector<float> coarse(3 * n);
   NglOptions options = ngl;

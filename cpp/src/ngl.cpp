@@ -18,6 +18,8 @@ namespace nglo {
 
 namespace {
 
+constexpr std::size_t kSmallCloudBatch = 256;  // the smallest batch a small cloud gets
+
 constexpr std::size_t kChunk = 128;  // samples per gradient chunk (fixed: thread-independent sums)
 
 void check(const NglOptions& o, std::size_t n) {
@@ -170,7 +172,11 @@ NglReport ngl_normals(const double* points, std::size_t n, const NglOptions& o, 
   detail::MlpTransposed wt;
   Adam adam(layout.total);
 
-  const std::size_t batch = static_cast<std::size_t>(o.batch);
+  // Small clouds need fewer queries per step: the pool has only ~n queries, and a full batch
+  // would revisit each hundreds of times (5k points: 3x faster for +2.5 deg RMSE_O, measured on
+  // 8 benchmark clouds). From 16k points on the batch is o.batch.
+  const std::size_t batch = std::min<std::size_t>(
+      static_cast<std::size_t>(o.batch), std::max<std::size_t>(kSmallCloudBatch, n / 16));
   const std::size_t chunks = (batch + kChunk - 1) / kChunk;
   std::vector<float> chunk_grad(chunks * layout.total);
   std::vector<double> chunk_loss(chunks);

@@ -1,6 +1,7 @@
 #include "nglo_rt/patch.hpp"
 
 #include <algorithm>
+#include <memory>
 #include <cmath>
 #include <stdexcept>
 #include <string>
@@ -14,13 +15,10 @@ namespace nglo {
 namespace {
 
 // The patch frame (rows of R) and the float32 patch of point i from its neighbours nb[0..m).
-void patch_of(const double* xyz, std::size_t i, const std::int64_t* nb_all, const float* dist,
-              const std::size_t* ranks, std::size_t m, const float* side, float* patch,
-              float* frame, float* radius) {
+// nb: the m cloud indices of the patch; the scale r is the largest distance from point i.
+void patch_of(const double* xyz, std::size_t i, const std::int64_t* nb, std::size_t m,
+              const float* side, float* patch, float* frame, float* radius) {
   const double* o = xyz + 3 * i;
-  constexpr std::size_t kMaxPatch = 1024;
-  std::int64_t nb[kMaxPatch];
-  for (std::size_t j = 0; j < m; ++j) nb[j] = nb_all[ranks[j]];
   double mean[3] = {0, 0, 0};
   for (std::size_t j = 0; j < m; ++j)
     for (int d = 0; d < 3; ++d) mean[d] += xyz[3 * nb[j] + d] - o[d];
@@ -60,7 +58,13 @@ void patch_of(const double* xyz, std::size_t i, const std::int64_t* nb_all, cons
   R[1][0] = R[2][1] * R[0][2] - R[2][2] * R[0][1];  // e2 = e3 x e1
   R[1][1] = R[2][2] * R[0][0] - R[2][0] * R[0][2];
   R[1][2] = R[2][0] * R[0][1] - R[2][1] * R[0][0];
-  const double r = static_cast<double>(dist[ranks[m - 1]]);
+  double r2 = 0.0;
+  for (std::size_t j = 0; j < m; ++j) {
+    double d2 = 0.0;
+    for (int d = 0; d < 3; ++d) d2 += (xyz[3 * nb[j] + d] - o[d]) * (xyz[3 * nb[j] + d] - o[d]);
+    r2 = std::max(r2, d2);
+  }
+  const double r = std::sqrt(r2);
   const double inv = r > 0 ? 1.0 / r : 1.0;  // all neighbours coincide: an all-zero patch
   for (std::size_t j = 0; j < m; ++j) {
     double u[3];
@@ -83,39 +87,113 @@ std::uint64_t mix64(std::uint64_t x) {  // splitmix64 finaliser
 
 }  // namespace
 
-void build_patches(const KnnIndex& index, const std::size_t* ranks, std::size_t m,
-                   const std::int64_t* rows, std::size_t count, const float* sides,
-                   int num_threads, float* patches, float* frames, float* radii) {
-  const std::size_t n = index.size();
-  if (ranks == nullptr) throw std::invalid_argument("ranks is a null pointer");
-  if (m < 3 || m > 1024)
-    throw std::invalid_argument("patch size m must be in [3, 1024], got " + std::to_string(m));
-  if (ranks[0] != 0) throw std::invalid_argument("ranks[0] must be 0 (the point itself)");
-  for (std::size_t j = 1; j < m; ++j)
-    if (ranks[j] <= ranks[j - 1]) throw std::invalid_argument("ranks must be strictly ascending");
-  const std::size_t k = ranks[m - 1] + 1;
-  if (k > n)
-    throw std::invalid_argument("patch ranks reach neighbour " + std::to_string(k) + " but the cloud has " +
-                                std::to_string(n) + " points");
-  if (rows == nullptr && count != n)
-    throw std::invalid_argument("count must equal the number of points when rows is null");
-  if (count == 0) return;
-  if (patches == nullptr) throw std::invalid_argument("patches is a null pointer");
-  const double* xyz = index.centred_points();
-  auto row = [&](std::size_t slot, std::size_t point, const std::int64_t* nb, const float* dist) {
-    patch_of(xyz, point, nb, dist, ranks, m, sides ? sides + 3 * point : nullptr, patches + slot * m * 3,
-             frames ? frames + 9 * slot : nullptr, radii ? radii + slot : nullptr);
-  };
-  if (rows == nullptr) {
-    index.visit_self(k, num_threads, [&](std::size_t i, const std::int64_t* nb, const float* d) {
-      row(i, i, nb, d);
-    });
-  } else {
-    index.visit_rows(rows, count, k, num_threads,
-                     [&](std::size_t s, const std::int64_t* nb, const float* d) {
-                       row(s, static_cast<std::size_t>(rows[s]), nb, d);
-                     });
+struct PatchBuilder::Impl {
+  const KnnIndex& cloud;
+  std::vector<std::size_t> counts;
+  std::vector<std::vector<std::int64_t>> members;  // cloud indices of each level >= 1
+  std::vector<std::unique_ptr<KnnIndex>> levels;   // kd-trees over those members
+  std::size_t m = 0;
+  explicit Impl(const KnnIndex& c) : cloud(c) {}
+};
+
+PatchBuilder::PatchBuilder(const KnnIndex& cloud, const std::vector<std::size_t>& counts,
+                           const std::vector<std::size_t>& factors)
+    : impl_(new Impl(cloud)) {
+  if (counts.empty() || counts.size() != factors.size())
+    throw std::invalid_argument("patch levels: counts and factors must be non-empty and of equal length");
+  const std::size_t n = cloud.size();
+  Impl& s = *impl_;
+  s.counts = counts;
+  for (std::size_t c : counts) {
+    if (c < 1) throw std::invalid_argument("patch levels: every count must be >= 1");
+    s.m += c;
   }
+  if (s.m > 1024) throw std::invalid_argument("patch size must be <= 1024");
+  if (counts[0] < 3 || n < 4 * s.m)
+    throw std::invalid_argument("patches of " + std::to_string(s.m) + " points need a cloud of at least " +
+                                std::to_string(4 * s.m) + " points, got " + std::to_string(n));
+  const double* xyz = cloud.centred_points();
+  for (std::size_t l = 1; l < counts.size(); ++l) {
+    // Keep about n / factor points, but at least 4x this level's count (small clouds).
+    const std::size_t factor = std::max<std::size_t>(1, std::min(factors[l], n / (4 * counts[l])));
+    std::vector<std::int64_t> keep;
+    std::vector<double> pts;
+    for (std::size_t i = 0; i < n; ++i) {
+      if (factor > 1 && mix64(i ^ (0x5851f42d4c957f2dULL * l)) % factor != 0) continue;
+      keep.push_back(static_cast<std::int64_t>(i));
+      pts.insert(pts.end(), xyz + 3 * i, xyz + 3 * i + 3);
+    }
+    if (keep.size() < counts[l]) throw std::invalid_argument("patch level has too few points");
+    s.levels.push_back(std::make_unique<KnnIndex>(pts.data(), keep.size()));
+    s.members.push_back(std::move(keep));
+  }
+}
+
+PatchBuilder::~PatchBuilder() = default;
+
+std::size_t PatchBuilder::size() const { return impl_->m; }
+std::size_t PatchBuilder::cloud_size() const { return impl_->cloud.size(); }
+
+void PatchBuilder::build(const std::int64_t* rows, std::size_t count, const float* sides,
+                         int num_threads, float* patches, float* features, float* frames) const {
+  const Impl& s = *impl_;
+  if (count == 0) return;
+  if (rows == nullptr || patches == nullptr) throw std::invalid_argument("null pointer passed to PatchBuilder::build");
+  const std::size_t n = s.cloud.size(), m = s.m, L = s.counts.size();
+  for (std::size_t j = 0; j < count; ++j)
+    if (rows[j] < 0 || static_cast<std::size_t>(rows[j]) >= n)
+      throw std::invalid_argument("rows[" + std::to_string(j) + "] is not a point index");
+  const double* xyz = s.cloud.centred_points();
+  std::vector<std::int64_t> nb(count * m);  // cloud indices, level blocks one after another
+  s.cloud.visit_rows(rows, count, s.counts[0], num_threads,
+                     [&](std::size_t j, const std::int64_t* idx, const float*) {
+                       std::copy(idx, idx + s.counts[0], nb.begin() + j * m);
+                     });
+  // Levels >= 1: the query point's nearest members of each subsample. The subsample trees were
+  // built from the cloud's centred coordinates, so queries are given in that frame.
+  std::vector<double> q(3 * count);
+  for (std::size_t j = 0; j < count; ++j)
+    for (int d = 0; d < 3; ++d) q[3 * j + d] = xyz[3 * rows[j] + d];
+  std::size_t offset = s.counts[0];
+  for (std::size_t l = 1; l < L; ++l) {
+    const KnnIndex& tree = *s.levels[l - 1];
+    const std::vector<std::int64_t>& members = s.members[l - 1];
+    tree.visit(q.data(), count, s.counts[l], num_threads,
+               [&](std::size_t j, const std::int64_t* idx, const float*) {
+                 for (std::size_t t = 0; t < s.counts[l]; ++t) nb[j * m + offset + t] = members[idx[t]];
+               });
+    offset += s.counts[l];
+  }
+  detail::parallel_for(count, 64, resolve_threads(num_threads), [&](std::size_t b, std::size_t e) {
+    for (std::size_t j = b; j < e; ++j) {
+      const std::size_t i = static_cast<std::size_t>(rows[j]);
+      float* patch = patches + j * m * 3;
+      patch_of(xyz, i, nb.data() + j * m, m, sides ? sides + 3 * i : nullptr, patch,
+               frames ? frames + 9 * j : nullptr, nullptr);
+      if (features == nullptr) continue;
+      // Per level, the same points scaled to that level's own unit ball, then the distance in
+      // the common scale and the level's id.
+      float* f = features + j * m * kPatchFeatures;
+      std::size_t at = 0;
+      for (std::size_t l = 0; l < L; ++l) {
+        double r2 = 0.0;
+        for (std::size_t t = at; t < at + s.counts[l]; ++t) {
+          const float* p = patch + 3 * t;
+          r2 = std::max(r2, double(p[0]) * p[0] + double(p[1]) * p[1] + double(p[2]) * p[2]);
+        }
+        const double inv = r2 > 0 ? 1.0 / std::sqrt(r2) : 1.0;
+        const float level = L > 1 ? float(l) / float(L - 1) : 0.0f;
+        for (std::size_t t = at; t < at + s.counts[l]; ++t) {
+          const float* p = patch + 3 * t;
+          float* o = f + kPatchFeatures * t;
+          for (int d = 0; d < 3; ++d) o[d] = static_cast<float>(p[d] * inv);
+          o[3] = std::sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2]);
+          o[4] = level;
+        }
+        at += s.counts[l];
+      }
+    }
+  });
 }
 
 void cap_candidates(const float* directions, std::size_t count, std::size_t K, double spread,

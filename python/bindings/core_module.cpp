@@ -2,6 +2,7 @@
 // layer (C-contiguous float64); the GIL is released while C++ runs.
 #include <pybind11/numpy.h>
 #include <pybind11/pybind11.h>
+#include <pybind11/stl.h>
 
 #include <cstdint>
 #include <memory>
@@ -112,50 +113,44 @@ PYBIND11_MODULE(_core, m) {
       },
       py::arg("index"), py::arg("k"), py::arg("num_threads"));
 
-  m.def(
-      "build_patches",
-      [](const nglo::KnnIndex& index, py::array_t<std::int64_t, py::array::c_style | py::array::forcecast> ranks,
-         py::object rows, py::object sides, int num_threads) {
-        using Rows = py::array_t<std::int64_t, py::array::c_style | py::array::forcecast>;
-        if (ranks.ndim() != 1 || ranks.shape(0) < 1)
-          throw std::invalid_argument("ranks must be a non-empty one-dimensional array");
-        std::vector<std::size_t> rk(static_cast<std::size_t>(ranks.shape(0)));
-        for (std::size_t j = 0; j < rk.size(); ++j) {
-          if (ranks.data()[j] < 0) throw std::invalid_argument("ranks must be >= 0");
-          rk[j] = static_cast<std::size_t>(ranks.data()[j]);
-        }
-        const std::size_t m_ = rk.size();
-        Rows r;
-        const std::int64_t* rp = nullptr;
-        std::size_t count = index.size();
-        if (!rows.is_none()) {
-          r = rows.cast<Rows>();
-          if (r.ndim() != 1) throw std::invalid_argument("rows must be one-dimensional");
-          rp = r.data();
-          count = static_cast<std::size_t>(r.shape(0));
-        }
-        Floats sd;
-        const float* sp = nullptr;
-        if (!sides.is_none()) {
-          sd = sides.cast<Floats>();
-          if (rows3(sd, "sides") != index.size())
-            throw std::invalid_argument("sides must have one row per indexed point");
-          sp = sd.data();
-        }
-        const auto c = static_cast<py::ssize_t>(count);
-        py::array_t<float> patches({c, static_cast<py::ssize_t>(m_), py::ssize_t{3}});
-        py::array_t<float> frames({c, py::ssize_t{3}, py::ssize_t{3}});
-        py::array_t<float> radii(c);
-        float* pp = patches.mutable_data();
-        float* fp = frames.mutable_data();
-        float* rr = radii.mutable_data();
-        {
-          py::gil_scoped_release release;
-          nglo::build_patches(index, rk.data(), m_, rp, count, sp, num_threads, pp, fp, rr);
-        }
-        return py::make_tuple(patches, frames, radii);
-      },
-      py::arg("index"), py::arg("ranks"), py::arg("rows"), py::arg("sides"), py::arg("num_threads"));
+  py::class_<nglo::PatchBuilder>(m, "PatchBuilder")
+      .def(py::init([](const nglo::KnnIndex& cloud, std::vector<std::size_t> counts,
+                       std::vector<std::size_t> factors) {
+             py::gil_scoped_release release;
+             return std::make_unique<nglo::PatchBuilder>(cloud, counts, factors);
+           }),
+           py::arg("cloud"), py::arg("counts"), py::arg("factors"), py::keep_alive<1, 2>())
+      .def_property_readonly("m", &nglo::PatchBuilder::size)
+      .def(
+          "build",
+          [](const nglo::PatchBuilder& self,
+             py::array_t<std::int64_t, py::array::c_style | py::array::forcecast> rows,
+             py::object sides, int num_threads) {
+            if (rows.ndim() != 1) throw std::invalid_argument("rows must be one-dimensional");
+            Floats sd;
+            const float* sp = nullptr;
+            if (!sides.is_none()) {
+              sd = sides.cast<Floats>();
+              if (rows3(sd, "sides") != self.cloud_size())
+                throw std::invalid_argument("sides must have one row per cloud point");
+              sp = sd.data();
+            }
+            const auto c = rows.shape(0);
+            const auto mm = static_cast<py::ssize_t>(self.size());
+            py::array_t<float> patches({c, mm, py::ssize_t{3}});
+            py::array_t<float> features({c, mm, static_cast<py::ssize_t>(nglo::kPatchFeatures)});
+            py::array_t<float> frames({c, py::ssize_t{3}, py::ssize_t{3}});
+            const std::int64_t* rp = rows.data();
+            float* pp = patches.mutable_data();
+            float* fp = features.mutable_data();
+            float* rp2 = frames.mutable_data();
+            {
+              py::gil_scoped_release release;
+              self.build(rp, static_cast<std::size_t>(c), sp, num_threads, pp, fp, rp2);
+            }
+            return py::make_tuple(patches, features, frames);
+          },
+          py::arg("rows"), py::arg("sides"), py::arg("num_threads"));
 
   m.def(
       "cap_candidates",
@@ -178,9 +173,9 @@ PYBIND11_MODULE(_core, m) {
   {
     const nglo::GvoOptions g;  // runtime settings of the shipped model, single-sourced in C++
     py::dict gd;
-    gd["near"] = g.near;
-    gd["far"] = g.far;
-    gd["reach"] = g.reach;
+    gd["counts"] = g.counts;
+    gd["factors"] = g.factors;
+    gd["selection"] = g.selection;
     gd["candidates"] = g.candidates;
     gd["spread_deg"] = g.spread_deg;
     gd["score_power"] = g.score_power;
@@ -203,6 +198,8 @@ PYBIND11_MODULE(_core, m) {
            py::arg("model_dir"), py::arg("onnxruntime_library"), py::arg("candidates"),
            py::arg("spread_deg"), py::arg("selection"), py::arg("num_threads"))
       .def_property_readonly("code_size", &nglo::GvoRefiner::code_size)
+      .def_property_readonly("patch_size", &nglo::GvoRefiner::patch_size)
+      .def_property_readonly("min_points", &nglo::GvoRefiner::min_points)
       .def(
           "refine",
           [](const nglo::GvoRefiner& self, const nglo::KnnIndex& index, const Floats& coarse,
@@ -225,8 +222,9 @@ PYBIND11_MODULE(_core, m) {
       .def(
           "encode",
           [](const nglo::GvoRefiner& self, const Floats& patches) {
-            if (patches.ndim() != 3 || patches.shape(2) != 3)
-              throw std::invalid_argument("patches must have shape (P, m, 3)");
+            if (patches.ndim() != 3 || patches.shape(2) != py::ssize_t(nglo::kPatchFeatures) ||
+                patches.shape(1) != py::ssize_t(self.patch_size()))
+              throw std::invalid_argument("features must have shape (P, m, 5)");
             const auto c = patches.shape(0), mm = patches.shape(1);
             py::array_t<float> code({c, static_cast<py::ssize_t>(self.code_size())});
             py::array_t<float> scores({c, mm});
@@ -239,7 +237,7 @@ PYBIND11_MODULE(_core, m) {
             }
             return py::make_tuple(code, scores);
           },
-          py::arg("patches"))
+          py::arg("features"))
       .def(
           "angles",
           [](const nglo::GvoRefiner& self, const Floats& code, const Floats& candidates) {

@@ -1,3 +1,5 @@
+from typing import Any
+
 import numpy as np
 import numpy.typing as npt
 
@@ -18,13 +20,39 @@ class KnnIndex:
 
 def pca_normals(index: KnnIndex, k: int, num_threads: int) -> npt.NDArray[np.float32]: ...
 
-def build_patches(
-    index: KnnIndex,
-    ranks: npt.ArrayLike,
-    rows: npt.ArrayLike | None,
-    sides: npt.NDArray[np.float32] | None,
-    num_threads: int,
-) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32], npt.NDArray[np.float32]]: ...
+class PatchBuilder:
+    def __init__(self, cloud: KnnIndex, counts: list[int], factors: list[int]) -> None: ...
+    @property
+    def m(self) -> int: ...
+    def build(
+        self, rows: npt.ArrayLike, sides: npt.NDArray[np.float32] | None, num_threads: int
+    ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32], npt.NDArray[np.float32]]: ...
+
+GVO_DEFAULTS: dict[str, Any]
+
+class GvoRefiner:
+    def __init__(
+        self, model_dir: str, onnxruntime_library: str, candidates: int, spread_deg: float,
+        selection: int, num_threads: int,
+    ) -> None: ...
+    @property
+    def code_size(self) -> int: ...
+    @property
+    def patch_size(self) -> int: ...
+    @property
+    def min_points(self) -> int: ...
+    def refine(
+        self, index: KnnIndex, coarse: npt.NDArray[np.float32], seed: int
+    ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]: ...
+    def encode(self, features: npt.NDArray[np.float32]) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]: ...
+    def angles(self, code: npt.NDArray[np.float32], candidates: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]: ...
+
+def weighted_plane_normals(
+    patches: npt.NDArray[np.float32], weights: npt.NDArray[np.float32], power: float
+) -> npt.NDArray[np.float32]: ...
+def solve_from_angles(
+    candidates: npt.NDArray[np.float32], angles: npt.NDArray[np.float32], argmin: bool
+) -> npt.NDArray[np.float32]: ...
 def cap_candidates(
     directions: npt.NDArray[np.float32], K: int, spread: float, seed: int, num_threads: int
 ) -> npt.NDArray[np.float32]: ...

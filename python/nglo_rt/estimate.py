@@ -46,7 +46,7 @@ class NormalEstimator:
         if return_confidence and self._refiner is None:
             raise ValueError("return_confidence needs refine=True (confidence comes from GVO)")
         pts = as_points(points, "points")
-        min_points = max(MIN_POINTS, self._refiner.reach if self._refiner else 0)
+        min_points = max(MIN_POINTS, self._refiner.min_points if self._refiner else 0)
         if pts.shape[0] < min_points:
             hint = " (refine=False needs only %d)" % MIN_POINTS if self._refiner else ""
             raise ValueError(
@@ -89,7 +89,7 @@ def estimate(
     Parameters
     ----------
     points : array_like, shape (N, 3), any real dtype
-        The cloud (N >= 192 with ``refine``, else N >= 16). Handled in float64 and normalised
+        The cloud (N >= 256 with ``refine``, else N >= 16). Handled in float64 and normalised
         internally, so units and large coordinate offsets do not matter.
     refine : bool
         ``True`` (default): NGL's oriented normals refined by GVO on every point. ``False``: the

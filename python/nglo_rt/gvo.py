@@ -10,10 +10,10 @@ from pathlib import Path
 import numpy as np
 
 from . import _core
-from ._patches import patch_ranks
 
 MODELS_DIR = Path(__file__).resolve().parent / "models"
 SELECTIONS = {"solve": 0, "argmin": 1, "plane": 2}
+DEFAULT_SELECTION = {v: k for k, v in SELECTIONS.items()}[_core.GVO_DEFAULTS["selection"]]
 
 
 def load_card(model_dir: str | Path = MODELS_DIR) -> dict:
@@ -40,24 +40,23 @@ class GvoRefiner:
     """The GVO model loaded once (two onnxruntime sessions in the C++ core).
 
     ``refine`` is safe to call from several threads. ``candidates``, ``spread_deg`` and
-    ``selection`` ("solve", "argmin" or "plane") override the shipped settings for studies.
+    ``selection`` ("plane": the score-weighted plane; "solve": least squares over the angles of
+    candidates around it; "argmin": the best-scored candidate) override the shipped settings.
     """
 
     def __init__(self, *, num_threads: int, model_dir: str | Path = MODELS_DIR,
                  candidates: int | None = None, spread_deg: float | None = None,
-                 selection: str = "solve"):
+                 selection: str = DEFAULT_SELECTION):
         card = load_card(model_dir)
         shape, runtime = card["shape"], card["runtime"]
         d = _core.GVO_DEFAULTS
-        for key in ("near", "far", "reach"):  # the core builds the patches the model was trained on
-            if int(shape[key]) != d[key]:
+        for key in ("counts", "factors"):  # the core builds the patches the model was trained on
+            if list(shape[key]) != list(d[key]):
                 raise ValueError(f"model card {key}={shape[key]} differs from the core's {d[key]}")
         if float(runtime["score_power"]) != d["score_power"]:
             raise ValueError("model card score_power differs from the core's")
         if selection not in SELECTIONS:
             raise ValueError(f"selection must be one of {sorted(SELECTIONS)}, got {selection!r}")
-        self.ranks = patch_ranks(d["near"], d["far"], d["reach"])
-        self.reach = int(d["reach"])
         self.num_threads = num_threads
         self.candidates = int(candidates if candidates is not None else runtime["candidates"])
         self.spread_deg = float(spread_deg if spread_deg is not None else runtime["spread_deg"])
@@ -66,10 +65,12 @@ class GvoRefiner:
         self._core = _core.GvoRefiner(str(Path(model_dir)), str(onnxruntime_library()),
                                       self.candidates, self.spread_deg, SELECTIONS[selection],
                                       num_threads)
+        self.min_points = int(self._core.min_points)
 
-    def encode(self, patches: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(head input (P, H), inlier scores (P, m)) for patches (P, m, 3) float32."""
-        return self._core.encode(np.ascontiguousarray(patches, dtype=np.float32))
+    def encode(self, features: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(head input (P, H), inlier scores (P, m)) for patch features (P, m, 5) float32
+        (``_core.PatchBuilder.build``)."""
+        return self._core.encode(np.ascontiguousarray(features, dtype=np.float32))
 
     def angles(self, code: np.ndarray, candidates: np.ndarray) -> np.ndarray:
         """Predicted unoriented angles (P, K) of candidates (P, K, 3) float32."""
@@ -81,6 +82,6 @@ class GvoRefiner:
         """Refined unit normals (N, 3) float32 of the indexed points on the side of ``coarse``
         ((N, 3) unit, their NGL normals), and a confidence (N,) float32 in [0, 1]: the cosine of
         the angle the head predicts for the chosen normal itself."""
-        if len(index) < self.reach:
-            raise ValueError(f"points: GVO needs at least {self.reach} points, got {len(index)}")
+        if len(index) < self.min_points:
+            raise ValueError(f"points: GVO needs at least {self.min_points} points, got {len(index)}")
         return self._core.refine(index, np.ascontiguousarray(coarse, dtype=np.float32), seed)

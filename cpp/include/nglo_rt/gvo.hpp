@@ -5,6 +5,7 @@
 #include <cstdint>
 #include <memory>
 #include <string>
+#include <vector>
 
 #include "nglo_rt/export.h"
 #include "nglo_rt/knn.hpp"
@@ -17,16 +18,15 @@ namespace nglo {
 struct NGLO_API GvoOptions {
   std::string model_dir;            // holds gvo_encoder.onnx and gvo_head.onnx
   std::string onnxruntime_library;  // path of libonnxruntime.so; "" = the loader's search path
-  std::size_t near = 32, far = 32, reach = 192;  // patch ranks (see patch_ranks in Python)
+  // Patch levels (PatchBuilder): counts[l] nearest points of a 1/factors[l] subsample.
+  std::vector<std::size_t> counts{32, 16, 16}, factors{1, 8, 64};
   std::size_t candidates = 16;      // vectors scored per point
   double spread_deg = 30.0;         // their cap's half-angle around the weighted-plane normal
   double score_power = 2.0;         // plane weights = inlier score ^ this
-  int selection = 0;                // 0: solve from angles, 1: argmin, 2: weighted plane only
+  int selection = 2;                // 0: solve from angles, 1: argmin, 2: weighted plane only
+                                    // (README, selection table: the plane is the most accurate)
   std::size_t chunk = 2048;         // points per onnxruntime call (bounds memory)
 };
-
-// The ranks of GvoOptions' patch: 0..near-1, then `far` spread evenly up to reach - 1.
-NGLO_API std::vector<std::size_t> gvo_patch_ranks(std::size_t near, std::size_t far, std::size_t reach);
 
 class NGLO_API GvoRefiner {
  public:
@@ -37,15 +37,17 @@ class NGLO_API GvoRefiner {
 
   const GvoOptions& options() const;
   std::size_t code_size() const;
+  std::size_t patch_size() const;   // m = sum of counts
+  std::size_t min_points() const;   // the smallest cloud it refines (4 m)
 
   // Unit normals (n x 3) of the indexed points on the side of `coarse` (n x 3 unit, their NGL
   // normals) and, if not null, a confidence in [0, 1] per point. Safe from several threads.
   void refine(const KnnIndex& index, const float* coarse, std::uint64_t seed, float* normals,
               float* confidence) const;
 
-  // The two graphs, for tests: patches (count x m x 3) -> code (count x code_size()) and
-  // scores (count x m); code + candidates (count x K x 3) -> angles (count x K).
-  void encode(const float* patches, std::size_t count, float* code, float* scores) const;
+  // The two graphs, for tests: features (count x m x kPatchFeatures) -> code (count x
+  // code_size()) and scores (count x m); code + candidates (count x K x 3) -> angles (count x K).
+  void encode(const float* features, std::size_t count, float* code, float* scores) const;
   void angles(const float* code, const float* candidates, std::size_t count, std::size_t K,
               float* angles) const;
 

@@ -22,7 +22,7 @@ struct NGLO_API MlpShape {
 struct NGLO_API NglOptions {
   MlpShape shape;
   int steps = 1200;          // Adam steps
-  int batch = 1024;          // queries per step
+  int batch = 1024;          // queries per step (clouds under 16k points use max(256, n/16))
   int k_target = 32;         // neighbours averaged into each query's target vector
   int k_sigma = 50;          // query jitter sigma = distance to this neighbour
   double queries_per_point = 1.0;  // size of the precomputed query pool, relative to N

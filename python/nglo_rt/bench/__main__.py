@@ -25,8 +25,32 @@ def main(argv: Sequence[str] | None = None) -> int:
     w = sub.add_parser("outward", help="share of outward NGL normals on closed no-noise shapes")
     w.add_argument("--points", type=int, default=100_000)
     w.add_argument("--threads", type=int, default=2)
+    lat = sub.add_parser("latency", help="warm NormalEstimator latency and throughput on small clouds")
+    lat.add_argument("--points", type=int, default=5000)
+    lat.add_argument("--threads", type=int, default=2)
+    lat.add_argument("--repeats", type=int, default=5)
+    lat.add_argument("--batch", type=int, default=100, help="clouds for the throughput figure")
+    mem = sub.add_parser("memory", help="peak memory of estimate() on large clouds (fresh process each)")
+    mem.add_argument("--sizes", type=_int_list, default=[100_000, 2_000_000], metavar="N,N,...")
+    mem.add_argument("--threads", type=int, default=2)
+    sel = sub.add_parser("gvo-selection", help="GVO selection variants: accuracy vs candidates vs time")
+    sel.add_argument("--points", type=int, default=100_000)
+    sel.add_argument("--threads", type=int, default=2)
     args = p.parse_args(argv)
-    if args.which == "knn":
+    if args.which == "gvo-selection":
+        from . import gvo_selection
+
+        print(gvo_selection.run(n_points=args.points, threads=args.threads))
+    elif args.which == "latency":
+        from .latency import latency_table
+
+        print(latency_table(n_points=args.points, threads=args.threads, repeats=args.repeats,
+                            batch=args.batch))
+    elif args.which == "memory":
+        from .latency import memory_table
+
+        print(memory_table(sizes=args.sizes, threads=args.threads))
+    elif args.which == "knn":
         from .knn_bench import run
 
         print(run(n=args.points, threads=args.threads, repeats=args.repeats))
