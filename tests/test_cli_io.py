@@ -49,7 +49,7 @@ def fake_confidence(n: int) -> np.ndarray:
 class FakeEstimator:
     made: list[dict] = []
 
-    def __init__(self, *, num_threads=None, seed=0, refine=True):
+    def __init__(self, *, num_threads=None, seed=0, refine=False):
         FakeEstimator.made.append({"num_threads": num_threads, "seed": seed, "refine": refine})
 
     def estimate(self, points, return_confidence=False):
@@ -131,8 +131,7 @@ def test_binary_ply_keeps_attributes_and_drops_faces(tmp_path, fake, capsys):
     cols = sphere_columns()
     cols.update(nx=np.zeros(N, np.float32), ny=np.zeros(N, np.float32), nz=np.ones(N, np.float32))
     write_ply(tmp_path / "in.ply", cols, faces=FACES)
-    assert run(tmp_path / "in.ply", "-o", tmp_path / "out.ply", "--threads", 3, "--seed", 7,
-               "--no-refine") == 0
+    assert run(tmp_path / "in.ply", "-o", tmp_path / "out.ply", "--threads", 3, "--seed", 7) == 0
     assert fake.made == [{"num_threads": 3, "seed": 7, "refine": False}]
     err = capsys.readouterr().err
     assert "dropped PLY element 'face' (3 items)" in err
@@ -293,7 +292,7 @@ def test_las_without_laspy_is_one_clear_line(tmp_path, monkeypatch, capsys):
 
 def test_real_estimate_matches_api(tmp_path, reference, capsys):
     write_ply(tmp_path / "in.ply", sphere_columns())
-    assert run(tmp_path / "in.ply", "-o", tmp_path / "out.ply", "--no-refine",
+    assert run(tmp_path / "in.ply", "-o", tmp_path / "out.ply",
                "--threads", THREADS, "--seed", SEED) == 0
     assert capsys.readouterr().err.strip() == ""  # stderr is not a terminal: no progress
     out = fileio.read_cloud(tmp_path / "out.ply")
@@ -304,7 +303,7 @@ def test_real_estimate_matches_api(tmp_path, reference, capsys):
 def test_subprocess_run_matches_api(tmp_path, reference):
     np.savetxt(tmp_path / "in.xyz", sphere(), fmt="%.17g")
     cmd = [sys.executable, "-m", "nglo_rt", "estimate", str(tmp_path / "in.xyz"),
-           "-o", str(tmp_path / "out.ply"), "--no-refine", "--threads", str(THREADS),
+           "-o", str(tmp_path / "out.ply"), "--threads", str(THREADS),
            "--seed", str(SEED)]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr
@@ -318,11 +317,11 @@ def test_subprocess_run_matches_api(tmp_path, reference):
 
 
 @pytest.mark.skipif(not MODEL_CARD.exists(), reason="the GVO model is not installed")
-def test_default_refined_path_with_confidence_matches_api(tmp_path):
+def test_refined_path_with_confidence_matches_api(tmp_path):
     np.save(tmp_path / "in.npy", sphere())
-    assert run(tmp_path / "in.npy", "-o", tmp_path / "out.npy", "--confidence",
+    assert run(tmp_path / "in.npy", "-o", tmp_path / "out.npy", "--refine", "--confidence",
                "--threads", THREADS, "--seed", SEED) == 0
-    normals, confidence = nglo_rt.estimate(sphere(), num_threads=THREADS, seed=SEED,
+    normals, confidence = nglo_rt.estimate(sphere(), refine=True, num_threads=THREADS, seed=SEED,
                                            return_confidence=True)
     a = np.load(tmp_path / "out.npy")
     assert a.shape == (N, 7)
@@ -398,7 +397,7 @@ def test_bad_input_is_one_line_and_leaves_no_output(tmp_path, capsys, case):
     elif content is not None:
         path.write_bytes(content)
     before = sorted(os.listdir(tmp_path))
-    assert run(path, "-o", tmp_path / "out.ply", "--no-refine", "--threads", 1) == 1
+    assert run(path, "-o", tmp_path / "out.ply", "--threads", 1) == 1
     err = _one_error_line(capsys.readouterr().err)
     assert message in err and str(path) in err
     assert sorted(os.listdir(tmp_path)) == before
@@ -407,10 +406,10 @@ def test_bad_input_is_one_line_and_leaves_no_output(tmp_path, capsys, case):
 @pytest.mark.parametrize("args,code,message", [
     (["in.xyz", "-o", "out.bar"], 1, "unknown point-cloud format '.bar'"),
     (["in.xyz", "-o", "nodir/out.ply"], 1, "the output directory does not exist"),
-    (["in.xyz", "-o", "out.ply", "--threads", "0", "--no-refine"], 1, "num_threads must be >= 1"),
+    (["in.xyz", "-o", "out.ply", "--threads", "0"], 1, "num_threads must be >= 1"),
     (["in.xyz", "-o", "out.ply", "--threads", "two"], 2, "invalid int value: 'two'"),
     (["in.xyz"], 2, "the following arguments are required: -o/--output"),
-    (["in.xyz", "-o", "out.ply", "--no-refine", "--confidence"], 2, "drop --no-refine"),
+    (["in.xyz", "-o", "out.ply", "--confidence"], 2, "add --refine"),
 ])
 def test_bad_arguments_are_one_line(tmp_path, capsys, monkeypatch, args, code, message):
     np.savetxt(tmp_path / "in.xyz", sphere())
@@ -424,7 +423,7 @@ def test_existing_output_survives_failures(tmp_path, capsys, monkeypatch):
     (tmp_path / "out.ply").write_bytes(b"keep me")
     # estimation fails (the real estimator: too few points)
     np.savetxt(tmp_path / "few.xyz", sphere(8))
-    assert run(tmp_path / "few.xyz", "-o", tmp_path / "out.ply", "--no-refine") == 1
+    assert run(tmp_path / "few.xyz", "-o", tmp_path / "out.ply") == 1
     _one_error_line(capsys.readouterr().err)
     assert (tmp_path / "out.ply").read_bytes() == b"keep me"
 
@@ -445,7 +444,7 @@ def test_existing_output_survives_failures(tmp_path, capsys, monkeypatch):
     assert sorted(os.listdir(tmp_path)) == ["few.xyz", "in.xyz", "out.ply"]
 
 
-def test_missing_model_suggests_no_refine(tmp_path, capsys, monkeypatch):
+def test_missing_model_suggests_running_without_refine(tmp_path, capsys, monkeypatch):
     from nglo_rt import gvo
 
     def no_card(*args, **kwargs):
@@ -453,18 +452,18 @@ def test_missing_model_suggests_no_refine(tmp_path, capsys, monkeypatch):
 
     monkeypatch.setattr(gvo, "load_card", no_card)
     np.savetxt(tmp_path / "in.xyz", sphere())
-    assert run(tmp_path / "in.xyz", "-o", tmp_path / "out.ply") == 1
+    assert run(tmp_path / "in.xyz", "-o", tmp_path / "out.ply", "--refine") == 1
     err = _one_error_line(capsys.readouterr().err)
-    assert "GVO model card not found" in err and "--no-refine works without it" in err
+    assert "GVO model card not found" in err and "run without --refine" in err
     assert sorted(os.listdir(tmp_path)) == ["in.xyz"]
 
 
 @pytest.mark.skipif(not MODEL_CARD.exists(), reason="the GVO model is not installed")
 def test_too_few_points_for_refinement_names_the_option(tmp_path, capsys):
     np.savetxt(tmp_path / "in.xyz", sphere(100))
-    assert run(tmp_path / "in.xyz", "-o", tmp_path / "out.ply", "--threads", 1) == 1
+    assert run(tmp_path / "in.xyz", "-o", tmp_path / "out.ply", "--refine", "--threads", 1) == 1
     err = _one_error_line(capsys.readouterr().err)
-    assert "got 100 (--no-refine needs only 16)" in err
+    assert "got 100 (without --refine it needs only 16)" in err
     assert sorted(os.listdir(tmp_path)) == ["in.xyz"]
 
 
@@ -500,4 +499,4 @@ def test_help_lists_estimate(capsys):
     assert "estimate" in capsys.readouterr().out
     with pytest.raises(SystemExit):
         cli.main(["estimate", "--help"])
-    assert "--no-refine" in capsys.readouterr().out
+    assert "--refine" in capsys.readouterr().out

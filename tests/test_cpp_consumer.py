@@ -49,6 +49,7 @@ def test_cpp_consumer_full_pipeline_equals_python(consumer_build, tmp_path):
           "7", "2"])
     normals = np.fromfile(tmp_path / "normals.f32", dtype=np.float32).reshape(-1, 3)
     confidence = np.fromfile(tmp_path / "conf.f32", dtype=np.float32)
-    expected, expected_conf = nglo_rt.estimate(pts, seed=7, num_threads=2, return_confidence=True)
+    expected, expected_conf = nglo_rt.estimate(pts, refine=True, seed=7, num_threads=2,
+                                              return_confidence=True)
     np.testing.assert_array_equal(normals, expected)
     np.testing.assert_array_equal(confidence, expected_conf)

@@ -62,11 +62,11 @@ def test_onnx_graphs_match_pytorch_on_identical_inputs():
 
 def test_refined_normals_are_unit_outward_and_repeatable():
     pts, truth = _sphere(4000, 1, noise=0.003)
-    n = nglo_rt.estimate(pts * 3.0 + 1e6, num_threads=2)
+    n = nglo_rt.estimate(pts * 3.0 + 1e6, refine=True, num_threads=2)
     assert n.dtype == np.float32 and n.shape == pts.shape
     np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0, atol=1e-5)
     assert np.mean((n * truth).sum(1) > 0) > 0.99
-    np.testing.assert_array_equal(n, nglo_rt.estimate(pts * 3.0 + 1e6, num_threads=2))
+    np.testing.assert_array_equal(n, nglo_rt.estimate(pts * 3.0 + 1e6, refine=True, num_threads=2))
 
 
 def test_refinement_is_not_worse_than_pca_on_a_noisy_sphere():
@@ -84,12 +84,12 @@ def test_refinement_is_not_worse_than_pca_on_a_noisy_sphere():
 def test_too_few_points_for_refinement_name_the_fallback():
     pts, _ = _sphere(100, 3)
     with pytest.raises(ValueError, match=r"at least 256 points.*refine=False"):
-        nglo_rt.estimate(pts)
-    assert nglo_rt.estimate(pts, refine=False).shape == (100, 3)
+        nglo_rt.estimate(pts, refine=True)
+    assert nglo_rt.estimate(pts).shape == (100, 3)
 
 
 def test_estimator_serves_many_clouds_from_several_threads():
-    est = nglo_rt.NormalEstimator(num_threads=1, seed=4)
+    est = nglo_rt.NormalEstimator(num_threads=1, seed=4, refine=True)
     clouds = [_sphere(1500 + 100 * i, 10 + i)[0] for i in range(4)]
     expected = est.estimate_many(clouds)
     got = [None] * len(clouds)
@@ -119,4 +119,4 @@ def test_selection_options_are_validated():
     with pytest.raises(ValueError, match="selection"):
         GvoRefiner(num_threads=1, selection="best")
     with pytest.raises(ValueError, match="at least 3"):
-        GvoRefiner(num_threads=1, candidates=2)
+        GvoRefiner(num_threads=1, candidates=2, selection="solve")

@@ -80,11 +80,6 @@ def test_estimate_without_refinement_returns_unit_normals_in_input_order():
     assert np.median((n * gt).sum(1)) > 0.9  # point i's normal belongs to point i
 
 
-def test_refine_not_available_yet_says_so():
-    with pytest.raises(NotImplementedError, match="refine=False"):
-        nglo_rt.estimate(np.random.default_rng(0).random((100, 3)))
-
-
 @pytest.mark.parametrize(
     "bad,exc,match",
     [

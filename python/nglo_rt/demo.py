@@ -33,7 +33,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                    help="Gaussian noise std as a fraction of the bounding-box diagonal (default 0.0012)")
     p.add_argument("--out", default="nglo_rt_demo", help="output prefix (default nglo_rt_demo)")
     p.add_argument("--threads", type=int, default=None)
-    p.add_argument("--no-refine", action="store_true", help="NGL normals only")
+    p.add_argument("--refine", action="store_true", help="add the GVO refinement (see README)")
     args = p.parse_args(argv)
 
     rng = np.random.default_rng(0)
@@ -42,7 +42,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     noisy = points + rng.normal(scale=args.noise * diagonal, size=points.shape)
 
     t0 = time.perf_counter()
-    estimator = NormalEstimator(num_threads=args.threads, refine=not args.no_refine)
+    estimator = NormalEstimator(num_threads=args.threads, refine=args.refine)
     t1 = time.perf_counter()
     normals = estimator.estimate(noisy)
     t2 = time.perf_counter()
@@ -58,7 +58,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     _picture.write_png(out.with_suffix(".png"), np.concatenate([left, right], axis=1))
 
     print(f"nglo-rt demo: {args.shape}, {len(noisy)} points, noise {args.noise:.2%} of the diagonal, "
-          f"{estimator.num_threads} threads, {'NGL only' if args.no_refine else 'NGL + GVO'}")
+          f"{estimator.num_threads} threads, {'NGL + GVO' if args.refine else 'NGL'}")
     print(f"  model load {t1 - t0:.2f} s, estimate {t2 - t1:.2f} s")
     print(f"  RMSE oriented {np.sqrt(np.mean(err_o**2)):.2f} deg, unoriented "
           f"{np.sqrt(np.mean(err_u**2)):.2f} deg, facing outward {np.mean(err_o < 90):.1%}")

@@ -26,10 +26,11 @@ class NormalEstimator:
         Seeds the NGL fit and the candidate sampler. Same seed, input and thread count give the
         same result.
     refine : bool
-        ``False`` skips GVO and returns the NGL normals (no model is loaded).
+        ``True`` adds GVO (the model is loaded here). Off by default in this release: the shipped
+        model is measured less accurate than NGL alone (README, "GVO").
     """
 
-    def __init__(self, *, num_threads: int | None = None, seed: int = 0, refine: bool = True):
+    def __init__(self, *, num_threads: int | None = None, seed: int = 0, refine: bool = False):
         self.num_threads = resolve_threads(num_threads)
         self.seed = as_count(seed, "seed", low=0, high=2**63 - 1)
         self.refine = bool(refine)
@@ -79,7 +80,7 @@ def _estimator(num_threads: int | None, seed: int, refine: bool) -> NormalEstima
 def estimate(
     points: Any,
     *,
-    refine: bool = True,
+    refine: bool = False,
     num_threads: int | None = None,
     seed: int = 0,
     return_confidence: bool = False,
@@ -92,8 +93,10 @@ def estimate(
         The cloud (N >= 256 with ``refine``, else N >= 16). Handled in float64 and normalised
         internally, so units and large coordinate offsets do not matter.
     refine : bool
-        ``True`` (default): NGL's oriented normals refined by GVO on every point. ``False``: the
-        NGL normals alone (faster, coarser).
+        ``False`` (default): the NGL normals. ``True``: refined by GVO on every point, keeping
+        NGL's orientation. Off by default in this release because the shipped GVO model is
+        measured less accurate than NGL alone (README, "GVO"); the option stays for studies and
+        for the confidence.
     num_threads : int, optional
         Threads for the C++ core and onnxruntime; ``None`` uses every CPU available.
     seed : int

@@ -36,8 +36,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     sel = sub.add_parser("gvo-selection", help="GVO selection variants: accuracy vs candidates vs time")
     sel.add_argument("--points", type=int, default=100_000)
     sel.add_argument("--threads", type=int, default=2)
+    cf = sub.add_parser("confidence", help="how well GVO's confidence ranks large errors")
+    cf.add_argument("--points", type=int, default=100_000)
+    cf.add_argument("--threads", type=int, default=2)
     args = p.parse_args(argv)
-    if args.which == "gvo-selection":
+    if args.which == "confidence":
+        from . import confidence
+
+        print(confidence.run(n_points=args.points, threads=args.threads))
+    elif args.which == "gvo-selection":
         from . import gvo_selection
 
         print(gvo_selection.run(n_points=args.points, threads=args.threads))
