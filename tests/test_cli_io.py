@@ -172,7 +172,7 @@ def test_ascii_ply_in_and_out_keeps_float32_coordinates(tmp_path, fake):
 def test_big_endian_ply_with_faces_first(tmp_path, fake, capsys):
     cols = sphere_columns()
     write_ply(tmp_path / "in.ply", cols, fmt="binary_big_endian", faces=FACES, faces_first=True)
-    assert run(tmp_path / "in.ply", "-o", tmp_path / "out.npy", "--confidence") == 0
+    assert run(tmp_path / "in.ply", "-o", tmp_path / "out.npy", "--refine", "--confidence") == 0
     assert "dropped PLY element 'face'" in capsys.readouterr().err
     a = np.load(tmp_path / "out.npy")
     assert a.shape == (N, 9) and a.dtype == np.float64  # x y z nx ny nz confidence intensity red
@@ -194,7 +194,7 @@ def test_text_round_trip(tmp_path, fake, ext, delimiter, header):
     lines += [delimiter.join(f"{v:.17g}" for v in row) for row in table]
     lines.insert(5, "")  # a blank line in the data
     (tmp_path / f"in{ext}").write_text("\n".join(lines) + "\n")
-    assert run(tmp_path / f"in{ext}", "-o", tmp_path / f"out{ext}", "--confidence") == 0
+    assert run(tmp_path / f"in{ext}", "-o", tmp_path / f"out{ext}", "--refine", "--confidence") == 0
     written = (tmp_path / f"out{ext}").read_text().splitlines()
     name = "intensity" if header else "field3"
     names = ["x", "y", "z", "nx", "ny", "nz", "confidence", name]
@@ -213,7 +213,7 @@ def test_text_round_trip(tmp_path, fake, ext, delimiter, header):
 
 def test_npy_round_trip_to_ply(tmp_path, fake):
     np.save(tmp_path / "in.npy", np.column_stack([sphere(), intensity()]).astype(np.float32))
-    assert run(tmp_path / "in.npy", "-o", tmp_path / "out.ply", "--confidence") == 0
+    assert run(tmp_path / "in.npy", "-o", tmp_path / "out.ply", "--refine", "--confidence") == 0
     header = ply_header(tmp_path / "out.ply")
     assert "property float x" in header and "property float confidence" in header
     out = fileio.read_cloud(tmp_path / "out.ply")
@@ -250,7 +250,7 @@ def test_las_and_laz_round_trip(tmp_path, fake, capsys):
 
     outputs = ["out.las"] + (["out.laz"] if laspy.LazBackend.detect_available() else [])
     for name in outputs:
-        assert run(tmp_path / "in.las", "-o", tmp_path / name, "--confidence") == 0
+        assert run(tmp_path / "in.las", "-o", tmp_path / name, "--refine", "--confidence") == 0
         got = laspy.read(tmp_path / name)
         assert got.header.point_format.id == 3
         np.testing.assert_array_equal(got.header.scales, header.scales)

@@ -18,21 +18,28 @@ def _view(azimuth_deg: float, elevation_deg: float) -> np.ndarray:
     return np.stack([right, up, forward])  # rows: screen x, screen y, depth (away from viewer)
 
 
-def render(points: np.ndarray, colours: np.ndarray, *, size: int = 480,
-           azimuth_deg: float = -60.0, elevation_deg: float = 25.0) -> np.ndarray:
+def render(points: np.ndarray, colours: np.ndarray, *, normals: np.ndarray | None = None,
+           size: int = 480, azimuth_deg: float = -60.0, elevation_deg: float = 25.0) -> np.ndarray:
     """(size, size, 3) uint8 image of points (N, 3) with colours (N, 3) in [0, 1]: the nearest
-    point wins each pixel (2 x 2 splats), white background."""
+    point wins each pixel (3 x 3 splats), white background; with ``normals`` (N, 3) the colours
+    are shaded by how directly each point faces the viewer."""
     r = _view(azimuth_deg, elevation_deg)
+    if normals is not None:
+        facing = np.abs(normals @ r[2]) / np.maximum(np.linalg.norm(normals, axis=1), 1e-12)
+        colours = colours * (0.35 + 0.65 * facing)[:, None]
     q = (points - points.mean(0)) @ r.T
     half = np.abs(q[:, :2]).max() * 1.05 or 1.0
     px = ((q[:, 0] / half + 1) * 0.5 * (size - 2)).astype(int)
     py = ((1 - (q[:, 1] / half + 1) * 0.5) * (size - 2)).astype(int)
     image = np.full((size, size, 3), 255, np.uint8)
-    order = np.argsort(-q[:, 2])  # far to near, so nearer points overwrite
     rgb = (np.clip(colours, 0, 1) * 255).astype(np.uint8)
-    for dx in (0, 1):
-        for dy in (0, 1):
-            image[py[order] + dy, px[order] + dx] = rgb[order]
+    px, py = np.clip(px, 1, size - 2), np.clip(py, 1, size - 2)
+    offsets = [(dx, dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1)]
+    ys = np.concatenate([py + dy for _, dy in offsets])
+    xs = np.concatenate([px + dx for dx, _ in offsets])
+    depth = np.tile(q[:, 2], len(offsets))
+    order = np.argsort(-depth, kind="stable")  # far to near: numpy keeps the last write, the nearest
+    image[ys[order], xs[order]] = np.tile(rgb, (len(offsets), 1))[order]
     return image
 
 

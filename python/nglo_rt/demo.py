@@ -53,8 +53,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     write_cloud(out.with_suffix(".ply"), PointCloud(
         noisy, {"nx": normals[:, 0], "ny": normals[:, 1], "nz": normals[:, 2],
                 "error_deg": err_o.astype(np.float32)}))
-    left = _picture.render(noisy, (normals + 1) / 2)
-    right = _picture.render(noisy, _picture.error_colours(err_o))
+    left = _picture.render(noisy, (normals + 1) / 2, normals=truth)
+    right = _picture.render(noisy, _picture.error_colours(err_o), normals=truth)
     _picture.write_png(out.with_suffix(".png"), np.concatenate([left, right], axis=1))
 
     print(f"nglo-rt demo: {args.shape}, {len(noisy)} points, noise {args.noise:.2%} of the diagonal, "
