@@ -21,6 +21,7 @@ from .datasets import load_cloud
 from .metrics import angular_errors, rmse
 
 SHAPES = ("fertility", "fox", "box_union", "star_prism")
+CANDIDATES_PER_CALL = 1 << 17
 CATEGORIES = ("no_noise", "noise_med", "density_gradient")
 # (label, selection, candidates, cap half-angle in degrees)
 VARIANTS = (
@@ -60,9 +61,13 @@ def run(*, n_points: int = 100_000, threads: int = 2) -> str:
                 else:
                     local = plane
                     if selection != "plane":
-                        cand = _core.cap_candidates(plane, k, math.radians(spread), 0, threads)
-                        angles = refiner.angles(code, cand)
-                        local = (solve_from_angles if selection == "solve" else argmin_candidate)(cand, angles)
+                        pick = solve_from_angles if selection == "solve" else argmin_candidate
+                        step = max(1, CANDIDATES_PER_CALL // k)  # bounds onnxruntime's memory
+                        local = np.concatenate([
+                            pick(cand, refiner.angles(code[b:b + step], cand))
+                            for b in range(0, len(rows), step)
+                            for cand in [_core.cap_candidates(plane[b:b + step], k,
+                                                              math.radians(spread), b, threads)]])
                     world = np.einsum("pji,pj->pi", frames, local)
                     side = np.sign(np.einsum("pi,pi->p", world, coarse[rows]))
                     world = world * np.where(side == 0, 1.0, side)[:, None]
