@@ -1,6 +1,7 @@
 #include "nglo_rt/select.hpp"
 
 #include <cmath>
+#include <stdexcept>
 
 #include "eigen3.hpp"
 
@@ -8,23 +9,25 @@ namespace nglo {
 
 void weighted_plane_normals(const float* patches, const float* weights, std::size_t count,
                             std::size_t m, double power, float* out) {
+  constexpr std::size_t kMaxPatch = 1024;  // PatchBuilder's limit too
+  if (m > kMaxPatch) throw std::invalid_argument("weighted_plane_normals: patches hold at most 1024 points");
   for (std::size_t p = 0; p < count; ++p) {
     const float* x = patches + p * m * 3;
     const float* w = weights + p * m;
+    double wj[kMaxPatch];  // each weight's power, computed once
     double sw = 0, mean[3] = {0, 0, 0};
     for (std::size_t j = 0; j < m; ++j) {
-      const double wj = std::pow(std::fmax(double(w[j]), 0.0), power) + 1e-12;
-      sw += wj;
-      for (int d = 0; d < 3; ++d) mean[d] += wj * x[3 * j + d];
+      wj[j] = std::pow(std::fmax(double(w[j]), 0.0), power) + 1e-12;
+      sw += wj[j];
+      for (int d = 0; d < 3; ++d) mean[d] += wj[j] * x[3 * j + d];
     }
     for (double& v : mean) v /= sw;
     double c[3][3] = {{0, 0, 0}, {0, 0, 0}, {0, 0, 0}};
     for (std::size_t j = 0; j < m; ++j) {
-      const double wj = (std::pow(std::fmax(double(w[j]), 0.0), power) + 1e-12) / sw;
       double u[3];
       for (int d = 0; d < 3; ++d) u[d] = x[3 * j + d] - mean[d];
       for (int r = 0; r < 3; ++r)
-        for (int q = r; q < 3; ++q) c[r][q] += wj * u[r] * u[q];
+        for (int q = r; q < 3; ++q) c[r][q] += wj[j] / sw * u[r] * u[q];
     }
     for (int r = 0; r < 3; ++r)
       for (int q = 0; q < r; ++q) c[r][q] = c[q][r];

@@ -203,22 +203,23 @@ PYBIND11_MODULE(_core, m) {
       .def(
           "refine",
           [](const nglo::GvoRefiner& self, const nglo::KnnIndex& index, const Floats& coarse,
-             std::uint64_t seed) {
+             std::uint64_t seed, bool with_confidence) {
             if (rows3(coarse, "coarse") != index.size())
               throw std::invalid_argument("coarse must have one row per indexed point");
             const auto n = static_cast<py::ssize_t>(index.size());
             py::array_t<float> normals({n, py::ssize_t{3}});
-            py::array_t<float> confidence(n);
+            py::array_t<float> confidence(with_confidence ? n : 0);
             const float* cp = coarse.data();
             float* np_ = normals.mutable_data();
-            float* fp = confidence.mutable_data();
+            float* fp = with_confidence ? confidence.mutable_data() : nullptr;
             {
               py::gil_scoped_release release;
               self.refine(index, cp, seed, np_, fp);
             }
-            return py::make_tuple(normals, confidence);
+            py::object conf = with_confidence ? py::object(confidence) : py::object(py::none());
+            return py::make_tuple(normals, conf);
           },
-          py::arg("index"), py::arg("coarse"), py::arg("seed"))
+          py::arg("index"), py::arg("coarse"), py::arg("seed"), py::arg("confidence"))
       .def(
           "encode",
           [](const nglo::GvoRefiner& self, const Floats& patches) {

@@ -77,11 +77,12 @@ class GvoRefiner:
         return self._core.angles(np.ascontiguousarray(code, dtype=np.float32),
                                  np.ascontiguousarray(candidates, dtype=np.float32))
 
-    def refine(self, index: "_core.KnnIndex", coarse: np.ndarray, *, seed: int
-               ) -> tuple[np.ndarray, np.ndarray]:
+    def refine(self, index: "_core.KnnIndex", coarse: np.ndarray, *, seed: int,
+               confidence: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
         """Refined unit normals (N, 3) float32 of the indexed points on the side of ``coarse``
         ((N, 3) unit, their NGL normals), and a confidence (N,) float32 in [0, 1]: the cosine of
         the angle the head predicts for the chosen normal itself."""
         if len(index) < self.min_points:
             raise ValueError(f"points: GVO needs at least {self.min_points} points, got {len(index)}")
-        return self._core.refine(index, np.ascontiguousarray(coarse, dtype=np.float32), seed)
+        return self._core.refine(index, np.ascontiguousarray(coarse, dtype=np.float32), seed,
+                                 confidence)

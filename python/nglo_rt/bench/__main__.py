@@ -10,35 +10,24 @@ from collections.abc import Sequence
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="nglo-rt bench", description="nglo_rt benchmarks")
     sub = p.add_subparsers(dest="which", required=True)
-    k = sub.add_parser("knn", help="kNN wall time beside cKDTree and pykdtree")
-    k.add_argument("--points", type=int, default=100_000)
-    k.add_argument("--threads", type=int, default=2)
+    k = _sized(sub, "knn", "kNN wall time beside cKDTree and pykdtree")
     k.add_argument("--repeats", type=int, default=3)
     _add_normals_parser(sub)
-    a = sub.add_parser("ngl-ablation", help="NGL fit settings varied one at a time (Markdown table)")
-    a.add_argument("--points", type=int, default=100_000)
-    a.add_argument("--threads", type=int, default=2)
+    a = _sized(sub, "ngl-ablation", "NGL fit settings varied one at a time (Markdown table)")
     a.add_argument("--shapes", nargs="+", default=None, help="default: fertility fox box_union star_prism")
     a.add_argument("--categories", nargs="+", default=None,
                    help="default: no_noise noise_med density_stripe")
     a.add_argument("--variants", nargs="+", default=None, help="labels to run (default: all)")
-    w = sub.add_parser("outward", help="share of outward NGL normals on closed no-noise shapes")
-    w.add_argument("--points", type=int, default=100_000)
-    w.add_argument("--threads", type=int, default=2)
-    lat = sub.add_parser("latency", help="warm NormalEstimator latency and throughput on small clouds")
-    lat.add_argument("--points", type=int, default=5000)
-    lat.add_argument("--threads", type=int, default=2)
+    _sized(sub, "outward", "share of outward NGL normals on closed no-noise shapes")
+    lat = _sized(sub, "latency", "warm NormalEstimator latency and throughput on small clouds",
+                 points=5000)
     lat.add_argument("--repeats", type=int, default=5)
     lat.add_argument("--batch", type=int, default=100, help="clouds for the throughput figure")
     mem = sub.add_parser("memory", help="peak memory of estimate() on large clouds (fresh process each)")
     mem.add_argument("--sizes", type=_int_list, default=[100_000, 2_000_000], metavar="N,N,...")
     mem.add_argument("--threads", type=int, default=2)
-    sel = sub.add_parser("gvo-selection", help="GVO selection variants: accuracy vs candidates vs time")
-    sel.add_argument("--points", type=int, default=100_000)
-    sel.add_argument("--threads", type=int, default=2)
-    cf = sub.add_parser("confidence", help="how well GVO's confidence ranks large errors")
-    cf.add_argument("--points", type=int, default=100_000)
-    cf.add_argument("--threads", type=int, default=2)
+    _sized(sub, "gvo-selection", "GVO selection variants: accuracy vs candidates vs time")
+    _sized(sub, "confidence", "how well GVO's confidence ranks large errors")
     args = p.parse_args(argv)
     if args.which == "confidence":
         from . import confidence
@@ -76,6 +65,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             variants=args.variants, n_points=args.points, threads=args.threads,
         ))
     return 0
+
+
+def _sized(sub, name: str, help: str, *, points: int = 100_000):
+    """A benchmark subcommand with the usual --points and --threads."""
+    q = sub.add_parser(name, help=help)
+    q.add_argument("--points", type=int, default=points)
+    q.add_argument("--threads", type=int, default=2)
+    return q
 
 
 def _int_list(text: str) -> list[int]:
