@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstring>
 #include <random>
 #include <stdexcept>
 
@@ -59,31 +60,122 @@ void MlpTransposed::update(const MlpLayout& L, const float* params) {
 
 namespace {
 
-// out (m x n) = A (m x k) * B (k x n) [+ bias]: rows of B are streamed, so the inner loop over n
-// is contiguous and vectorises. Zero entries of A (ReLU masks) are skipped.
+// The two products the MLP needs, register-blocked for the widths it uses: four rows of the
+// output times up to 64 columns (four 16-float vectors, 16 accumulators) stay in registers while
+// the inner dimension streams through, so each weight row is loaded once per four samples. The
+// per-element summation order is the plain loop's, whatever the blocking; widths that are not a
+// multiple of 16 (the 3-wide input layer) take the plain loops.
+typedef float Vec16 __attribute__((vector_size(64)));
+constexpr int kLanes = 16;
+
+inline Vec16 load16(const float* p) {
+  Vec16 v;
+  std::memcpy(&v, p, sizeof v);
+  return v;
+}
+inline void store16(float* p, Vec16 v) { std::memcpy(p, &v, sizeof v); }
+
+// out rows [r, r+R) x columns [c, c + 16 V) of A (m x k) * B (k x n) [+ bias].
+template <int R, int V>
+void gemm_tile(const float* A, const float* B, const float* bias, float* out, std::size_t r,
+               int k, int n, int c) {
+  Vec16 acc[R][V];
+  for (int v = 0; v < V; ++v) {
+    const Vec16 init = bias ? load16(bias + c + kLanes * v) : Vec16{};
+    for (int i = 0; i < R; ++i) acc[i][v] = init;
+  }
+  for (int j = 0; j < k; ++j) {
+    const float* b = B + std::size_t(j) * n + c;
+    Vec16 bv[V];
+    for (int v = 0; v < V; ++v) bv[v] = load16(b + kLanes * v);
+    for (int i = 0; i < R; ++i) {
+      const float s = A[(r + i) * k + j];
+      for (int v = 0; v < V; ++v) acc[i][v] += s * bv[v];
+    }
+  }
+  for (int i = 0; i < R; ++i)
+    for (int v = 0; v < V; ++v) store16(out + (r + i) * n + c + kLanes * v, acc[i][v]);
+}
+
+template <int V>
+void gemm_panel(const float* A, const float* B, const float* bias, float* out, std::size_t m,
+                int k, int n, int c) {
+  std::size_t r = 0;
+  for (; r + 4 <= m; r += 4) gemm_tile<4, V>(A, B, bias, out, r, k, n, c);
+  for (; r < m; ++r) gemm_tile<1, V>(A, B, bias, out, r, k, n, c);
+}
+
+// out (m x n) = A (m x k) * B (k x n) [+ bias].
 void gemm_rows(const float* A, const float* B, const float* bias, float* out, std::size_t m,
                int k, int n) {
+  if (n % kLanes == 0) {
+    int c = 0;
+    for (; c + 4 * kLanes <= n; c += 4 * kLanes) gemm_panel<4>(A, B, bias, out, m, k, n, c);
+    switch ((n - c) / kLanes) {
+      case 3: gemm_panel<3>(A, B, bias, out, m, k, n, c); break;
+      case 2: gemm_panel<2>(A, B, bias, out, m, k, n, c); break;
+      case 1: gemm_panel<1>(A, B, bias, out, m, k, n, c); break;
+      default: break;
+    }
+    return;
+  }
   for (std::size_t r = 0; r < m; ++r) {
     float* o = out + r * n;
     if (bias) std::copy(bias, bias + n, o); else std::fill(o, o + n, 0.0f);
     const float* a = A + r * k;
     for (int j = 0; j < k; ++j) {
       const float s = a[j];
-      if (s == 0.0f) continue;
       const float* b = B + std::size_t(j) * n;
       for (int c = 0; c < n; ++c) o[c] += s * b[c];
     }
   }
 }
 
+// G rows [i, i+R) x columns [c, c + 16 V) += S^T A over all m samples.
+template <int R, int V>
+void outer_tile(const float* S, const float* A, float* G, std::size_t m, int n, int k, int i,
+                int c) {
+  Vec16 acc[R][V];
+  for (int a = 0; a < R; ++a)
+    for (int v = 0; v < V; ++v) acc[a][v] = load16(G + std::size_t(i + a) * k + c + kLanes * v);
+  for (std::size_t r = 0; r < m; ++r) {
+    const float* row = A + r * k + c;
+    Vec16 av[V];
+    for (int v = 0; v < V; ++v) av[v] = load16(row + kLanes * v);
+    for (int a = 0; a < R; ++a) {
+      const float s = S[r * n + i + a];
+      for (int v = 0; v < V; ++v) acc[a][v] += s * av[v];
+    }
+  }
+  for (int a = 0; a < R; ++a)
+    for (int v = 0; v < V; ++v) store16(G + std::size_t(i + a) * k + c + kLanes * v, acc[a][v]);
+}
+
+template <int V>
+void outer_panel(const float* S, const float* A, float* G, std::size_t m, int n, int k, int c) {
+  int i = 0;
+  for (; i + 4 <= n; i += 4) outer_tile<4, V>(S, A, G, m, n, k, i, c);
+  for (; i < n; ++i) outer_tile<1, V>(S, A, G, m, n, k, i, c);
+}
+
 // G (n x k) += S^T (n x m) * A (m x k).
 void accumulate_outer(const float* S, const float* A, float* G, std::size_t m, int n, int k) {
+  if (k % kLanes == 0) {
+    int c = 0;
+    for (; c + 4 * kLanes <= k; c += 4 * kLanes) outer_panel<4>(S, A, G, m, n, k, c);
+    switch ((k - c) / kLanes) {
+      case 3: outer_panel<3>(S, A, G, m, n, k, c); break;
+      case 2: outer_panel<2>(S, A, G, m, n, k, c); break;
+      case 1: outer_panel<1>(S, A, G, m, n, k, c); break;
+      default: break;
+    }
+    return;
+  }
   for (std::size_t r = 0; r < m; ++r) {
     const float* s = S + r * n;
     const float* a = A + r * k;
     for (int i = 0; i < n; ++i) {
       const float v = s[i];
-      if (v == 0.0f) continue;
       float* g = G + std::size_t(i) * k;
       for (int c = 0; c < k; ++c) g[c] += v * a[c];
     }
