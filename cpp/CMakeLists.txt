@@ -38,6 +38,7 @@ add_library(nglo_rt SHARED
   src/pca.cpp
   src/mlp.cpp
   src/ngl.cpp
+  src/ray_parity.cpp
   src/patch.cpp
   src/select.cpp
   src/gvo.cpp

@@ -13,6 +13,7 @@
 #include "nglo_rt/knn.hpp"
 #include "nglo_rt/pca.hpp"
 #include "parallel.hpp"
+#include "ray_parity.hpp"
 
 namespace nglo {
 
@@ -131,10 +132,14 @@ double outward_vote(const float* x, const float* normals, std::size_t n) {
   return agree / total;
 }
 
-// One self-kNN pass for both per-point inputs: the jitter sigma (distance to the k_sigma-th
-// neighbour) and the multi-scale PCA axis (k in {16, 32, 64, 128}, capped at n).
+constexpr int kPatchNeighbours = 8;  // neighbours that link points into patches (ray parity)
+
+// One self-kNN pass for all per-point inputs: the jitter sigma (distance to the k_sigma-th
+// neighbour), the multi-scale PCA axis (k in {16, 32, 64, 128}, capped at n), and the nearest
+// kPatchNeighbours with the distance to the last of them.
 void sigma_and_axes(const KnnIndex& index, const NglOptions& o, int threads,
-                    std::vector<double>& sigma, std::vector<float>& axis) {
+                    std::vector<double>& sigma, std::vector<float>& axis,
+                    std::vector<std::int32_t>& near, std::vector<float>& near_dist) {
   const std::size_t n = index.size();
   static const std::size_t scales[] = {16, 32, 64, 128};
   std::size_t ks[4], count = 0;
@@ -142,17 +147,57 @@ void sigma_and_axes(const KnnIndex& index, const NglOptions& o, int threads,
     if (k <= n) ks[count++] = k;
   if (count == 0) ks[count++] = std::max<std::size_t>(3, n);
   const std::size_t k_sigma = std::min<std::size_t>(o.k_sigma + 1, n);  // +1: row starts with self
-  const std::size_t k = std::max(k_sigma, ks[count - 1]);
+  const std::size_t k =
+      std::min(n, std::max({k_sigma, ks[count - 1], std::size_t{kPatchNeighbours + 1}}));
   sigma.resize(n);
   axis.resize(3 * n);
+  near.assign(n * kPatchNeighbours, -1);
+  near_dist.assign(n, 0.0f);
   const double* xyz = index.centred_points();
   index.visit_self(k, threads, [&](std::size_t i, const std::int64_t* nb, const float* d) {
     sigma[i] = d[k_sigma - 1];
     multiscale_axis(xyz, i, nb, ks, count, &axis[3 * i]);
+    int filled = 0;
+    for (std::size_t j = 0; j < k && filled < kPatchNeighbours; ++j)
+      if (nb[j] != static_cast<std::int64_t>(i))
+        near[i * kPatchNeighbours + filled++] = static_cast<std::int32_t>(nb[j]);
+    near_dist[i] = d[std::min<std::size_t>(kPatchNeighbours, k - 1)];
   });
 }
 
+std::size_t parity_flip(const std::vector<float>& x, const std::vector<std::int32_t>& near,
+                        std::vector<float> near_dist, double scale, float* normals, int threads) {
+  const std::size_t n = near_dist.size();
+  std::nth_element(near_dist.begin(), near_dist.begin() + n / 2, near_dist.end());
+  const detail::RayParityInput in{x.data(), n, near.data(), kPatchNeighbours,
+                                  double(near_dist[n / 2]) * scale};
+  return detail::flip_inward_patches(in, normals, threads);
+}
+
 }  // namespace
+
+std::size_t turn_inward_patches(const double* points, std::size_t n, int num_threads,
+                                float* normals) {
+  if (normals == nullptr) throw std::invalid_argument("normals is a null pointer");
+  if (n < kPatchNeighbours + 1)
+    throw std::invalid_argument("the ray-parity check needs at least " +
+                                std::to_string(kPatchNeighbours + 1) + " points");
+  const int threads = resolve_threads(num_threads);
+  KnnIndex index(points, n);
+  double scale = 1;
+  const std::vector<float> x = normalised(index, &scale);
+  std::vector<std::int32_t> near(n * kPatchNeighbours, -1);
+  std::vector<float> near_dist(n);
+  index.visit_self(kPatchNeighbours + 1, threads,
+                   [&](std::size_t i, const std::int64_t* nb, const float* d) {
+                     int filled = 0;
+                     for (int j = 0; j <= kPatchNeighbours && filled < kPatchNeighbours; ++j)
+                       if (nb[j] != static_cast<std::int64_t>(i))
+                         near[i * kPatchNeighbours + filled++] = static_cast<std::int32_t>(nb[j]);
+                     near_dist[i] = d[kPatchNeighbours];
+                   });
+  return parity_flip(x, near, std::move(near_dist), scale, normals, threads);
+}
 
 NglReport ngl_normals(const double* points, std::size_t n, const NglOptions& o, int num_threads,
                       float* normals) {
@@ -163,8 +208,9 @@ NglReport ngl_normals(const double* points, std::size_t n, const NglOptions& o, 
   double scale = 1;
   const std::vector<float> x = normalised(index, &scale);
   std::vector<double> sigma;
-  std::vector<float> axis;
-  sigma_and_axes(index, o, threads, sigma, axis);
+  std::vector<float> axis, near_dist;
+  std::vector<std::int32_t> near;
+  sigma_and_axes(index, o, threads, sigma, axis, near, near_dist);
   const QueryPool pool = make_pool(index, sigma, scale, o, threads);
 
   const detail::MlpLayout layout(o.shape);
@@ -245,6 +291,9 @@ NglReport ngl_normals(const double* points, std::size_t n, const NglOptions& o, 
   report.outward_vote = report.flipped ? 1.0 - vote : vote;
   if (report.flipped)
     for (std::size_t i = 0; i < 3 * n; ++i) normals[i] = -normals[i];
+  if (o.ray_parity)
+    report.parity_flipped =
+        double(parity_flip(x, near, near_dist, scale, normals, threads)) / double(n);
   return report;
 }
 

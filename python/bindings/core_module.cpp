@@ -302,6 +302,7 @@ PYBIND11_MODULE(_core, m) {
     defaults["learning_rate"] = d.learning_rate;
     defaults["init_radius"] = d.init_radius;
     defaults["gradient_axis"] = d.gradient_axis;
+    defaults["ray_parity"] = d.ray_parity;
     m.attr("NGL_DEFAULTS") = defaults;
   }
 
@@ -309,7 +310,7 @@ PYBIND11_MODULE(_core, m) {
       "ngl_normals",
       [](const Points& points, int width, int depth, int steps, int batch, int k_target,
          int k_sigma, double queries_per_point, double learning_rate, double init_radius,
-         bool gradient_axis, std::uint64_t seed, int num_threads) {
+         bool gradient_axis, bool ray_parity, std::uint64_t seed, int num_threads) {
         const std::size_t n = rows_of(points, "points");
         nglo::NglOptions o;
         o.shape = mlp_shape(width, depth);
@@ -321,6 +322,7 @@ PYBIND11_MODULE(_core, m) {
         o.learning_rate = learning_rate;
         o.init_radius = init_radius;
         o.gradient_axis = gradient_axis;
+        o.ray_parity = ray_parity;
         o.seed = seed;
         py::array_t<float> normals({static_cast<py::ssize_t>(n), py::ssize_t{3}});
         float* out = normals.mutable_data();
@@ -335,13 +337,35 @@ PYBIND11_MODULE(_core, m) {
         report["last_loss"] = r.last_loss;
         report["flipped"] = r.flipped;
         report["outward_vote"] = r.outward_vote;
+        report["parity_flipped"] = r.parity_flipped;
         return py::make_tuple(normals, report);
       },
       py::arg("points"), py::kw_only(), py::arg("width"), py::arg("depth"), py::arg("steps"),
       py::arg("batch"), py::arg("k_target"), py::arg("k_sigma"), py::arg("queries_per_point"),
       py::arg("learning_rate"), py::arg("init_radius"),
-      py::arg("gradient_axis"),
+      py::arg("gradient_axis"), py::arg("ray_parity"),
       py::arg("seed"), py::arg("num_threads"));
+
+  m.def(
+      "turn_inward_patches",
+      [](const Points& points, py::array_t<float, py::array::c_style | py::array::forcecast> normals,
+         int num_threads) {
+        const std::size_t n = rows_of(points, "points");
+        if (normals.ndim() != 2 || normals.shape(0) != static_cast<py::ssize_t>(n) ||
+            normals.shape(1) != 3)
+          throw std::invalid_argument("normals must have the shape of points");
+        py::array_t<float> out({static_cast<py::ssize_t>(n), py::ssize_t{3}});
+        std::copy(normals.data(), normals.data() + 3 * n, out.mutable_data());
+        float* o = out.mutable_data();
+        const double* p = points.data();
+        std::size_t turned;
+        {
+          py::gil_scoped_release release;
+          turned = nglo::turn_inward_patches(p, n, num_threads, o);
+        }
+        return py::make_tuple(out, turned);
+      },
+      py::arg("points"), py::arg("normals"), py::kw_only(), py::arg("num_threads"));
 
   m.def(
       "mlp_initial_parameters",

@@ -69,9 +69,13 @@ def ngl_normals(
     learning_rate: float,
     init_radius: float,
     gradient_axis: bool,
+    ray_parity: bool,
     seed: int,
     num_threads: int,
 ) -> tuple[npt.NDArray[np.float32], dict[str, float | bool]]: ...
+def turn_inward_patches(
+    points: npt.NDArray[np.float64], normals: npt.NDArray[np.float32], *, num_threads: int
+) -> tuple[npt.NDArray[np.float32], int]: ...
 def mlp_initial_parameters(width: int, depth: int, radius: float, seed: int) -> npt.NDArray[np.float32]: ...
 def mlp_eval(
     width: int, depth: int, params: npt.NDArray[np.float32], x: npt.NDArray[np.float32]

@@ -35,6 +35,7 @@ class NglSettings:
     learning_rate: float = _D["learning_rate"]  # cosine-decayed to 5 %
     init_radius: float = _D["init_radius"]  # geometric initialisation: f starts as |x| - r
     gradient_axis: bool = _D["gradient_axis"]  # True: raw gradient; False: PCA axis on its side
+    ray_parity: bool = _D["ray_parity"]  # turn round patches that rays say face inward
 
 
 DEFAULT_SETTINGS = NglSettings()
@@ -50,7 +51,8 @@ def ngl_normals(
     """Fit NGL to one cloud; return ``(normals (N, 3) float32, report dict)``.
 
     ``normals`` are grad f / |grad f| at the points, facing outward (the side is chosen by a vote
-    of the cloud's extreme points, see ``report["flipped"]`` and ``report["outward_vote"]``).
+    of the cloud's extreme points, see ``report["flipped"]`` and ``report["outward_vote"]``; then
+    patches that ray parity says face inward are turned round, ``report["parity_flipped"]``).
     """
     pts = as_points(points, "points")
     if pts.shape[0] < MIN_POINTS:

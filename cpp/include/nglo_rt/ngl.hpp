@@ -32,6 +32,9 @@ struct NGLO_API NglOptions {
   // multi-scale PCA axis, turned to the side the gradient points to. The field is smooth and
   // coarse; the PCA axis is accurate where the surface is resolved (ablation in README.md).
   bool gradient_axis = false;
+  // After the global outward vote, turn round the patches that rays say face inward (thin parts
+  // the smooth field gets wrong; see ray_parity.hpp).
+  bool ray_parity = true;
   std::uint64_t seed = 0;
 };
 
@@ -39,6 +42,7 @@ struct NGLO_API NglReport {
   double first_loss = 0, last_loss = 0;  // mean loss over the first / last 5 % of steps
   bool flipped = false;                  // the field's sign was reversed to face outward
   double outward_vote = 0;               // support for the chosen side, in [0, 1]
+  double parity_flipped = 0;             // share of points the ray-parity check turned round
 };
 
 // Oriented unit normals (n x 3 float32) for n points (n x 3 float64): grad f / |grad f| at each
@@ -57,6 +61,12 @@ NGLO_API void mlp_eval(const MlpShape& shape, const float* params, const float* 
 // respect to the parameters (same layout as params). t: m x 3 target vectors.
 NGLO_API double mlp_loss_and_gradient(const MlpShape& shape, const float* params, const float* q,
                                       const float* targets, std::size_t m, float* param_grad);
+
+// The ray-parity side check ngl_normals runs last (options.ray_parity): turns round, in place,
+// the patches of n x 3 unit normals that rays through the cloud's occupancy say face inward.
+// Returns how many normals it turned. Needs at least 9 points.
+NGLO_API std::size_t turn_inward_patches(const double* points, std::size_t n, int num_threads,
+                                         float* normals);
 
 // The geometric initialisation used by ngl_normals.
 NGLO_API std::vector<float> mlp_initial_parameters(const MlpShape& shape, double radius,
