@@ -55,6 +55,18 @@ def test_open_sheet_is_left_alone():
     np.testing.assert_array_equal(out, normals)
 
 
+def test_cloud_noisier_than_its_spacing_is_left_alone():
+    # Noise beyond the point spacing makes the occupied shell porous: no votes are trusted.
+    rng = np.random.default_rng(8)
+    pts, gt = _torus(30000, rng)
+    noisy = pts + rng.normal(scale=0.15, size=pts.shape)  # spacing ~0.02
+    wrong = gt.copy()
+    wrong[pts[:, 0] > 0.4] *= -1
+    out, turned = _turn(noisy, wrong)
+    assert turned == 0
+    np.testing.assert_array_equal(out, wrong.astype(np.float32))
+
+
 def test_independent_of_threads_and_validated():
     rng = np.random.default_rng(6)
     pts, gt = _box(20000, rng)

@@ -133,13 +133,37 @@ double outward_vote(const float* x, const float* normals, std::size_t n) {
 }
 
 constexpr int kPatchNeighbours = 8;  // neighbours that link points into patches (ray parity)
+constexpr std::size_t kNoiseNeighbours = 128;  // neighbours whose spread off the plane is the noise
+
+// What the ray-parity check needs of each point's kNN row (self first, ascending distance):
+// its nearest kPatchNeighbours, the distance to the last of them, and the RMS distance of the
+// row's points from the plane through the point with normal v (the noise level, on noisy clouds).
+struct ParityRows {
+  std::vector<std::int32_t> near;
+  std::vector<float> near_dist, offset;
+  explicit ParityRows(std::size_t n) : near(n * kPatchNeighbours, -1), near_dist(n), offset(n) {}
+  void record(const double* xyz, std::size_t i, const std::int64_t* nb, const float* d,
+              std::size_t k, const float* v) {
+    int filled = 0;
+    double sq = 0;
+    for (std::size_t j = 0; j < k; ++j) {
+      if (nb[j] != static_cast<std::int64_t>(i) && filled < kPatchNeighbours)
+        near[i * kPatchNeighbours + filled++] = static_cast<std::int32_t>(nb[j]);
+      const double* q = xyz + 3 * nb[j];
+      const double* p = xyz + 3 * i;
+      const double h = (q[0] - p[0]) * v[0] + (q[1] - p[1]) * v[1] + (q[2] - p[2]) * v[2];
+      sq += h * h;
+    }
+    near_dist[i] = d[std::min<std::size_t>(kPatchNeighbours, k - 1)];
+    offset[i] = static_cast<float>(std::sqrt(sq / double(k)));
+  }
+};
 
 // One self-kNN pass for all per-point inputs: the jitter sigma (distance to the k_sigma-th
 // neighbour), the multi-scale PCA axis (k in {16, 32, 64, 128}, capped at n), and the nearest
 // kPatchNeighbours with the distance to the last of them.
 void sigma_and_axes(const KnnIndex& index, const NglOptions& o, int threads,
-                    std::vector<double>& sigma, std::vector<float>& axis,
-                    std::vector<std::int32_t>& near, std::vector<float>& near_dist) {
+                    std::vector<double>& sigma, std::vector<float>& axis, ParityRows& rows) {
   const std::size_t n = index.size();
   static const std::size_t scales[] = {16, 32, 64, 128};
   std::size_t ks[4], count = 0;
@@ -151,27 +175,35 @@ void sigma_and_axes(const KnnIndex& index, const NglOptions& o, int threads,
       std::min(n, std::max({k_sigma, ks[count - 1], std::size_t{kPatchNeighbours + 1}}));
   sigma.resize(n);
   axis.resize(3 * n);
-  near.assign(n * kPatchNeighbours, -1);
-  near_dist.assign(n, 0.0f);
+  const std::size_t k_noise = std::min(k, kNoiseNeighbours + 1);
   const double* xyz = index.centred_points();
   index.visit_self(k, threads, [&](std::size_t i, const std::int64_t* nb, const float* d) {
     sigma[i] = d[k_sigma - 1];
     multiscale_axis(xyz, i, nb, ks, count, &axis[3 * i]);
-    int filled = 0;
-    for (std::size_t j = 0; j < k && filled < kPatchNeighbours; ++j)
-      if (nb[j] != static_cast<std::int64_t>(i))
-        near[i * kPatchNeighbours + filled++] = static_cast<std::int32_t>(nb[j]);
-    near_dist[i] = d[std::min<std::size_t>(kPatchNeighbours, k - 1)];
+    rows.record(xyz, i, nb, d, k_noise, &axis[3 * i]);  // the normal will be +-axis
   });
 }
 
-std::size_t parity_flip(const std::vector<float>& x, const std::vector<std::int32_t>& near,
-                        std::vector<float> near_dist, double scale, float* normals, int threads) {
-  const std::size_t n = near_dist.size();
-  std::nth_element(near_dist.begin(), near_dist.begin() + n / 2, near_dist.end());
-  const detail::RayParityInput in{x.data(), n, near.data(), kPatchNeighbours,
-                                  double(near_dist[n / 2]) * scale};
-  return detail::flip_inward_patches(in, normals, threads);
+// Runs the check until it turns nothing (at most kParityPasses times: a part turned round can join
+// a neighbouring patch and so change the next pass's vote); returns how many normals changed side.
+std::size_t parity_flip(const std::vector<float>& x, ParityRows& rows, double scale,
+                        float* normals, int threads) {
+  constexpr int kParityPasses = 3;
+  const std::size_t n = x.size() / 3;
+  auto median = [n](std::vector<float>& v) {
+    std::nth_element(v.begin(), v.begin() + n / 2, v.end());
+    return double(v[n / 2]);
+  };
+  const detail::RayParityInput in{x.data(), n, rows.near.data(), kPatchNeighbours,
+                                  median(rows.near_dist) * scale, median(rows.offset) * scale};
+  const std::vector<float> before(normals, normals + 3 * n);
+  for (int pass = 0; pass < kParityPasses; ++pass)
+    if (detail::flip_inward_patches(in, normals, threads) == 0) break;
+  std::size_t changed = 0;
+  for (std::size_t i = 0; i < n; ++i) changed += normals[3 * i] != before[3 * i] ||
+                                                 normals[3 * i + 1] != before[3 * i + 1] ||
+                                                 normals[3 * i + 2] != before[3 * i + 2];
+  return changed;
 }
 
 }  // namespace
@@ -186,17 +218,13 @@ std::size_t turn_inward_patches(const double* points, std::size_t n, int num_thr
   KnnIndex index(points, n);
   double scale = 1;
   const std::vector<float> x = normalised(index, &scale);
-  std::vector<std::int32_t> near(n * kPatchNeighbours, -1);
-  std::vector<float> near_dist(n);
-  index.visit_self(kPatchNeighbours + 1, threads,
-                   [&](std::size_t i, const std::int64_t* nb, const float* d) {
-                     int filled = 0;
-                     for (int j = 0; j <= kPatchNeighbours && filled < kPatchNeighbours; ++j)
-                       if (nb[j] != static_cast<std::int64_t>(i))
-                         near[i * kPatchNeighbours + filled++] = static_cast<std::int32_t>(nb[j]);
-                     near_dist[i] = d[kPatchNeighbours];
-                   });
-  return parity_flip(x, near, std::move(near_dist), scale, normals, threads);
+  ParityRows rows(n);
+  const std::size_t k = std::min(n, kNoiseNeighbours + 1);
+  const double* xyz = index.centred_points();
+  index.visit_self(k, threads, [&](std::size_t i, const std::int64_t* nb, const float* d) {
+    rows.record(xyz, i, nb, d, k, normals + 3 * i);
+  });
+  return parity_flip(x, rows, scale, normals, threads);
 }
 
 NglReport ngl_normals(const double* points, std::size_t n, const NglOptions& o, int num_threads,
@@ -208,9 +236,9 @@ NglReport ngl_normals(const double* points, std::size_t n, const NglOptions& o, 
   double scale = 1;
   const std::vector<float> x = normalised(index, &scale);
   std::vector<double> sigma;
-  std::vector<float> axis, near_dist;
-  std::vector<std::int32_t> near;
-  sigma_and_axes(index, o, threads, sigma, axis, near, near_dist);
+  std::vector<float> axis;
+  ParityRows rows(n);
+  sigma_and_axes(index, o, threads, sigma, axis, rows);
   const QueryPool pool = make_pool(index, sigma, scale, o, threads);
 
   const detail::MlpLayout layout(o.shape);
@@ -293,7 +321,7 @@ NglReport ngl_normals(const double* points, std::size_t n, const NglOptions& o, 
     for (std::size_t i = 0; i < 3 * n; ++i) normals[i] = -normals[i];
   if (o.ray_parity)
     report.parity_flipped =
-        double(parity_flip(x, near, near_dist, scale, normals, threads)) / double(n);
+        double(parity_flip(x, rows, scale, normals, threads)) / double(n);
   return report;
 }
 

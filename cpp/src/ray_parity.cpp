@@ -15,9 +15,11 @@ namespace {
 constexpr float kSameSide = 0.5f;  // neighbours with n_i . n_j above this share a patch
 constexpr std::size_t kRaysPerPatch = 32;
 constexpr int kMaxCells = 512;     // grid cells per axis at most (a 16 MB bit grid)
-// Chosen on 60 benchmark-protocol clouds of the training and benchmark shapes (no noise, medium
-// noise, density gradient): coarser cells merge thin parts (they abstain), finer ones leave holes.
-constexpr double kCellPerSpacing = 1.25;  // cell size in units of the k-th-neighbour distance
+// Chosen on the 26 training meshes x {no noise, medium noise, high noise, density gradient},
+// 100k points: coarser cells merge thin parts (they abstain), finer ones leave holes; cells sized
+// by the noise did not help noisy clouds, so those are left alone instead.
+constexpr double kCellPerSpacing = 1.25;  // cell size in units of the 8th-neighbour distance
+constexpr double kMaxNoisePerSpacing = 1.0;  // no check where RayParityInput::noise >= this x spacing
 constexpr int kGap = 1;         // empty cells that separate two crossings
 constexpr int kMinVotes = 5;    // a part is turned round on at least this many inward votes ...
 constexpr int kVoteRatio = 3;   // ... and this many times as many inward as outward votes
@@ -111,7 +113,8 @@ int crossings(const OccupancyGrid& g, const float* p, const float* d) {
 
 std::size_t flip_inward_patches(const RayParityInput& in, float* normals, int num_threads) {
   const std::size_t n = in.n;
-  if (n == 0) return 0;
+  // Noise beyond the sampling spacing makes the occupied shell porous and the parity a coin toss.
+  if (n == 0 || in.noise >= kMaxNoisePerSpacing * in.spacing) return 0;
   Patches patches(n);
   for (std::size_t i = 0; i < n; ++i) {
     const float* a = normals + 3 * i;

@@ -15,6 +15,7 @@ struct RayParityInput {
   const std::int32_t* neighbours;  // n x k nearest neighbours of each point, self excluded
   int k;
   double spacing;                 // median distance to the k-th neighbour, normalised units
+  double noise;                   // median RMS distance of ~128 neighbours from a point's plane
 };
 
 // Splits the cloud into patches of consistently oriented neighbours, casts rays from up to 32
@@ -23,7 +24,8 @@ struct RayParityInput {
 // are cut into blocks of a few cells first, so a wrong part that leaks into a right one is
 // voted on apart.
 // Rays whose two directions agree in parity (thin parts merged in the grid, holes, open
-// surfaces) abstain, so open or ambiguous clouds are left as they are. Deterministic and
+// surfaces) abstain, so open or ambiguous clouds are left as they are; clouds whose noise
+// exceeds the point spacing are not checked at all. Deterministic and
 // independent of num_threads. Returns the number of points flipped.
 std::size_t flip_inward_patches(const RayParityInput& in, float* normals, int num_threads);
 

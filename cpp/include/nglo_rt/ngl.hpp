@@ -64,7 +64,8 @@ NGLO_API double mlp_loss_and_gradient(const MlpShape& shape, const float* params
 
 // The ray-parity side check ngl_normals runs last (options.ray_parity): turns round, in place,
 // the patches of n x 3 unit normals that rays through the cloud's occupancy say face inward.
-// Returns how many normals it turned. Needs at least 9 points.
+// Runs until a pass turns nothing (at most 3 passes). Returns how many normals changed side.
+// Needs at least 9 points.
 NGLO_API std::size_t turn_inward_patches(const double* points, std::size_t n, int num_threads,
                                          float* normals);
 
