@@ -125,6 +125,13 @@ def check_normals(cloud: fileio.PointCloud, expected: np.ndarray, names=("nx", "
     np.testing.assert_allclose(np.linalg.norm(got, axis=1), 1.0, atol=1e-6)
 
 
+def test_refine_flag_both_ways(tmp_path, fake):
+    np.save(tmp_path / "in.npy", sphere())
+    assert run(tmp_path / "in.npy", "-o", tmp_path / "a.npy", "--no-refine") == 0
+    assert run(tmp_path / "in.npy", "-o", tmp_path / "b.npy", "--refine") == 0
+    assert [m["refine"] for m in fake.made] == [False, True]
+
+
 # ------------------------------------------------------------------------------- round trips
 
 def test_binary_ply_keeps_attributes_and_drops_faces(tmp_path, fake, capsys):

@@ -45,9 +45,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="threads to use (default: every CPU available)")
     p.add_argument("--seed", type=int, default=0, metavar="S",
                    help="random seed; the same seed, input and threads give the same normals")
-    p.add_argument("--refine", action="store_true",
+    p.add_argument("--refine", action=argparse.BooleanOptionalAction, default=False,
                    help="add the GVO refinement (needs 256 points; in this release it is less "
-                        "accurate than NGL alone, see README)")
+                        "accurate than NGL alone, see README; default: --no-refine)")
     p.add_argument("--confidence", action="store_true",
                    help="also write a per-point 'confidence' in [0, 1] (GVO's: needs --refine)")
     p.add_argument("--ascii", action="store_true", help="write ASCII rather than binary PLY")
