@@ -19,6 +19,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                    help="default: no_noise noise_med density_stripe")
     a.add_argument("--variants", nargs="+", default=None, help="labels to run (default: all)")
     _sized(sub, "outward", "share of outward NGL normals on closed no-noise shapes")
+    par = _sized(sub, "parity", "NGL's RMSE_O without and with its ray-parity side check")
+    par.add_argument("--split", choices=("train", "bench"), default="train",
+                     help="mesh split (default train: the one the check's constants were chosen on)")
     lat = _sized(sub, "latency", "warm NormalEstimator latency and throughput on small clouds",
                  points=5000)
     lat.add_argument("--repeats", type=int, default=5)
@@ -52,6 +55,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(run(n=args.points, threads=args.threads, repeats=args.repeats))
     elif args.which == "normals":
         return _run_normals(args)
+    elif args.which == "parity":
+        from . import parity
+
+        print(parity.run(split=args.split, n_points=args.points, threads=args.threads))
     elif args.which == "outward":
         from . import outward
 
