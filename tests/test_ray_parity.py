@@ -67,6 +67,15 @@ def test_cloud_noisier_than_its_spacing_is_left_alone():
     np.testing.assert_array_equal(out, wrong.astype(np.float32))
 
 
+def test_zero_normals_abstain():
+    rng = np.random.default_rng(9)
+    pts, gt = _torus(5000, rng)
+    normals = gt.astype(np.float32)
+    normals[::2] = 0.0  # no direction to cast along: those rays abstain, nothing hangs
+    out, _ = _turn(pts, normals)
+    np.testing.assert_array_equal(out[::2], 0.0)
+
+
 def test_independent_of_threads_and_validated():
     rng = np.random.default_rng(6)
     pts, gt = _box(20000, rng)

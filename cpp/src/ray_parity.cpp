@@ -1,8 +1,8 @@
 #include "ray_parity.hpp"
 
 #include <algorithm>
-#include <limits>
 #include <cmath>
+#include <limits>
 #include <numeric>
 #include <vector>
 
@@ -155,6 +155,7 @@ std::size_t flip_inward_patches(const RayParityInput& in, float* normals, int nu
     for (std::size_t s = b; s < e; ++s) {
       const float* p = in.x + 3 * sources[s];
       const float* d = normals + 3 * sources[s];
+      if (!(d[0] * d[0] + d[1] * d[1] + d[2] * d[2] > 0.5f)) continue;  // not a unit vector
       const float back[3] = {-d[0], -d[1], -d[2]};
       const int front = crossings(grid, p, d) % 2, rear = crossings(grid, p, back) % 2;
       if (front != rear) vote[s] = front == 0 ? 1 : -1;
