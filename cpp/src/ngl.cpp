@@ -184,11 +184,9 @@ void sigma_and_axes(const KnnIndex& index, const NglOptions& o, int threads,
   });
 }
 
-// Runs the check until it turns nothing (at most kParityPasses times: a part turned round can join
-// a neighbouring patch and so change the next pass's vote); returns how many normals changed side.
+// The ray-parity check on the rows gathered from the kNN pass; returns how many normals turned.
 std::size_t parity_flip(const std::vector<float>& x, ParityRows& rows, double scale,
                         float* normals, int threads) {
-  constexpr int kParityPasses = 3;
   const std::size_t n = x.size() / 3;
   auto median = [n](std::vector<float>& v) {
     std::nth_element(v.begin(), v.begin() + n / 2, v.end());
@@ -196,14 +194,7 @@ std::size_t parity_flip(const std::vector<float>& x, ParityRows& rows, double sc
   };
   const detail::RayParityInput in{x.data(), n, rows.near.data(), kPatchNeighbours,
                                   median(rows.near_dist) * scale, median(rows.offset) * scale};
-  const std::vector<float> before(normals, normals + 3 * n);
-  for (int pass = 0; pass < kParityPasses; ++pass)
-    if (detail::flip_inward_patches(in, normals, threads) == 0) break;
-  std::size_t changed = 0;
-  for (std::size_t i = 0; i < n; ++i) changed += normals[3 * i] != before[3 * i] ||
-                                                 normals[3 * i + 1] != before[3 * i + 1] ||
-                                                 normals[3 * i + 2] != before[3 * i + 2];
-  return changed;
+  return detail::flip_inward_patches(in, normals, threads);
 }
 
 }  // namespace

@@ -23,6 +23,7 @@ constexpr double kMaxNoisePerSpacing = 1.0;  // no check where RayParityInput::n
 constexpr int kGap = 1;         // empty cells that separate two crossings
 constexpr int kMinVotes = 5;    // a part is turned round on at least this many inward votes ...
 constexpr int kVoteRatio = 3;   // ... and this many times as many inward as outward votes
+constexpr int kPasses = 3;      // passes at most
 constexpr int kCellsPerBlock = 3;  // patches are also cut into blocks of this many cells a side,
                                    // so a wrong part that leaks into a right one is voted apart
 
@@ -109,12 +110,11 @@ int crossings(const OccupancyGrid& g, const float* p, const float* d) {
   return count;
 }
 
-}  // namespace
-
-std::size_t flip_inward_patches(const RayParityInput& in, float* normals, int num_threads) {
+// One pass: patches, parts, rays, votes; turns the inward parts round, toggling `turned` for each
+// point it turns. Returns how many it turned.
+std::size_t one_pass(const RayParityInput& in, const OccupancyGrid& grid, float* normals,
+                     int num_threads, std::vector<unsigned char>& turned) {
   const std::size_t n = in.n;
-  // Noise beyond the sampling spacing makes the occupied shell porous and the parity a coin toss.
-  if (n == 0 || in.noise >= kMaxNoisePerSpacing * in.spacing) return 0;
   Patches patches(n);
   for (std::size_t i = 0; i < n; ++i) {
     const float* a = normals + 3 * i;
@@ -125,7 +125,6 @@ std::size_t flip_inward_patches(const RayParityInput& in, float* normals, int nu
       if (a[0] * b[0] + a[1] * b[1] + a[2] * b[2] > kSameSide) patches.join(i, o);
     }
   }
-  const OccupancyGrid grid(in.x, n, kCellPerSpacing * in.spacing);
   // Patch x block labels, numbered in sorted key order (deterministic).
   const double block = kCellsPerBlock * grid.cell();
   const std::uint64_t per_axis = static_cast<std::uint64_t>(std::ceil(1.0 / block)) + 2;
@@ -177,10 +176,25 @@ std::size_t flip_inward_patches(const RayParityInput& in, float* normals, int nu
     if (inward[r] + outward[r] >= kMinVotes ? turn(inward[r], outward[r])
                                             : turn(patch_in[root], patch_out[root])) {
       for (int d = 0; d < 3; ++d) normals[3 * i + d] = -normals[3 * i + d];
+      turned[i] ^= 1;
       ++flipped;
     }
   }
   return flipped;
+}
+
+}  // namespace
+
+std::size_t flip_inward_patches(const RayParityInput& in, float* normals, int num_threads) {
+  // Noise beyond the sampling spacing makes the occupied shell porous and the parity a coin toss.
+  if (in.n == 0 || in.noise >= kMaxNoisePerSpacing * in.spacing) return 0;
+  const OccupancyGrid grid(in.x, in.n, kCellPerSpacing * in.spacing);
+  // Repeated until a pass turns nothing: a part turned round can join a neighbouring patch and
+  // so change the next pass's vote.
+  std::vector<unsigned char> turned(in.n, 0);
+  for (int pass = 0; pass < kPasses; ++pass)
+    if (one_pass(in, grid, normals, num_threads, turned) == 0) break;
+  return static_cast<std::size_t>(std::count(turned.begin(), turned.end(), 1));
 }
 
 }  // namespace nglo::detail

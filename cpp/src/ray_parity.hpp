@@ -26,7 +26,8 @@ struct RayParityInput {
 // Rays whose two directions agree in parity (thin parts merged in the grid, holes, open
 // surfaces) abstain, so open or ambiguous clouds are left as they are; clouds whose noise
 // exceeds the point spacing are not checked at all. Deterministic and
-// independent of num_threads. Returns the number of points flipped.
+// independent of num_threads. Repeats until a pass turns nothing (at most 3 passes); returns
+// how many normals changed side.
 std::size_t flip_inward_patches(const RayParityInput& in, float* normals, int num_threads);
 
 }  // namespace nglo::detail
