@@ -41,6 +41,7 @@ add_library(nglo_rt SHARED
   src/ray_parity.cpp
   src/patch.cpp
   src/select.cpp
+  src/scales.cpp
   src/gvo.cpp
   src/ort_runtime.cpp
 )
@@ -81,7 +82,7 @@ install(TARGETS nglo_rt EXPORT nglo_rtTargets
   ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR}
   RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
 install(FILES include/nglo_rt/nglo_rt.h include/nglo_rt/export.h include/nglo_rt/knn.hpp include/nglo_rt/pca.hpp
-              include/nglo_rt/ngl.hpp
+              include/nglo_rt/ngl.hpp include/nglo_rt/scales.hpp
               ${CMAKE_CURRENT_BINARY_DIR}/generated/nglo_rt/version.hpp
         DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/nglo_rt)
 install(EXPORT nglo_rtTargets NAMESPACE nglo_rt:: DESTINATION ${NGLO_RT_CMAKE_DIR})

@@ -1,8 +1,8 @@
-"""Training patches for GVO from the training meshes (never the benchmark ones).
+"""Training examples for GVO from the training meshes (never the benchmark ones).
 
 Clouds come from ``nglo_rt.bench.datasets.load_cloud(split="train")`` in all six benchmark
-categories (same noise levels and density variations); patches from ``nglo_rt._core.
-build_patches``, the code inference uses, with the patch normal turned to the true normal's side.
+categories (same noise levels and density variations) at 100k and 20k points; the candidates
+and features from ``nglo_rt._core.scale_fits``, the code inference runs.
 """
 
 from __future__ import annotations
@@ -17,80 +17,67 @@ from nglo_rt.bench import datasets
 
 
 @dataclasses.dataclass
-class PatchSet:
-    patches: np.ndarray  # (P, m, 3) float32, patch frame, common scale
-    features: np.ndarray  # (P, m, 5) float32, what the encoder reads
-    normals: np.ndarray  # (P, 3) float32, true unit normal in the patch frame
+class ScaleSet:
+    axes: np.ndarray  # (P, S, 3) float32 unit candidate normals, cloud frame
+    features: np.ndarray  # (P, S, F) float32, what the network reads
+    normals: np.ndarray  # (P, 3) float32 true unit normals
     cloud: np.ndarray  # (P,) int32 cloud number (into names)
-    names: list[str]
+    names: list[str]  # shape/category/size
 
     def __len__(self) -> int:
-        return len(self.patches)
+        return len(self.axes)
 
-    def subset(self, mask: np.ndarray) -> "PatchSet":
-        return PatchSet(self.patches[mask], self.features[mask], self.normals[mask],
-                        self.cloud[mask], self.names)
+    def subset(self, mask: np.ndarray) -> "ScaleSet":
+        return ScaleSet(self.axes[mask], self.features[mask], self.normals[mask], self.cloud[mask],
+                        self.names)
 
+    def errors(self) -> np.ndarray:
+        """(P, S) unoriented angle (radians) of each candidate to the true normal."""
+        cos = np.abs(np.einsum("psi,pi->ps", self.axes, self.normals))
+        return np.arccos(np.clip(cos, 0.0, 1.0)).astype(np.float32)
 
-def cloud_patches(points: np.ndarray, normals: np.ndarray, rows: np.ndarray, counts, factors,
-                  threads: int):
-    """Patches and features of ``rows`` and their true normals in the patch frame."""
-    index = _core.KnnIndex(np.ascontiguousarray(points, dtype=np.float64))
-    builder = _core.PatchBuilder(index, list(counts), list(factors))
-    sides = np.ascontiguousarray(normals, dtype=np.float32)
-    patches, features, frames = builder.build(rows, sides, threads)
-    local = np.einsum("pij,pj->pi", frames, normals[rows].astype(np.float32))
-    local /= np.linalg.norm(local, axis=1, keepdims=True)
-    return patches, features, local.astype(np.float32)
+    def category(self) -> np.ndarray:
+        return np.array([n.split("/")[1] for n in self.names])[self.cloud]
 
 
-def build_patch_set(
-    *,
-    counts: tuple[int, ...],
-    factors: tuple[int, ...],
-    per_cloud: int,
-    sizes: tuple[int, ...] = (100_000, 20_000),
-    seed: int = 0,
-    shapes: list[str] | None = None,
-    mesh_dir: str | None = None,
-    threads: int = 2,
-    log=print,
-) -> PatchSet:
-    """Random patches from every training shape x category x cloud size: ``per_cloud`` from the
-    first size, proportionally fewer from smaller (sparser) ones."""
+def build_scale_set(*, per_cloud: int, sizes: tuple[int, ...] = (100_000, 20_000), seed: int = 0,
+                    shapes: list[str] | None = None, mesh_dir: str | None = None, threads: int = 2,
+                    log=print) -> ScaleSet:
+    """``per_cloud`` random points of every training shape x category at the first size,
+    proportionally fewer from smaller clouds."""
     shapes = shapes or datasets.list_shapes(mesh_dir=mesh_dir, split="train")
     rng = np.random.default_rng(seed)
-    out_p, out_f, out_n, out_c, names = [], [], [], [], []
+    out = {k: [] for k in ("axes", "features", "normals", "cloud")}
+    names: list[str] = []
     for shape in shapes:
         for category in datasets.CATEGORIES:
             for size in sizes:
                 cloud = datasets.load_cloud(shape, category, n_points=size, n_eval=0, seed=seed,
                                             mesh_dir=mesh_dir, split="train")
-                take = max(1, per_cloud * size // sizes[0])
-                rows = np.sort(rng.choice(cloud.n_points, size=min(take, cloud.n_points),
-                                          replace=False)).astype(np.int64)
-                p, f, n = cloud_patches(cloud.points, cloud.normals, rows, counts, factors, threads)
-                out_p.append(p)
-                out_f.append(f)
-                out_n.append(n)
-                out_c.append(np.full(len(rows), len(names), np.int32))
-                names.append(f"{cloud.name}/{size}")
-        log(f"  patches: {shape} done ({len(names)} clouds)")
-    return PatchSet(np.concatenate(out_p), np.concatenate(out_f), np.concatenate(out_n),
-                    np.concatenate(out_c), names)
+                take = min(cloud.n_points, max(1, per_cloud * size // sizes[0]))
+                rows = np.sort(rng.choice(cloud.n_points, size=take, replace=False)).astype(np.int64)
+                index = _core.KnnIndex(np.ascontiguousarray(cloud.points, dtype=np.float64))
+                axes, features = _core.scale_fits(index, rows, threads)
+                out["axes"].append(axes)
+                out["features"].append(features)
+                out["normals"].append(cloud.normals[rows].astype(np.float32))
+                out["cloud"].append(np.full(take, len(names), np.int32))
+                names.append(f"{shape}/{category}/{size}")
+        log(f"  examples: {shape} done ({len(names)} clouds)")
+    return ScaleSet(*(np.concatenate(out[k]) for k in ("axes", "features", "normals", "cloud")), names)
 
 
-def cached_patch_set(path: Path, **kw) -> PatchSet:
-    """``build_patch_set`` through an .npz cache keyed by the arguments."""
+def cached_scale_set(path: Path, **kw) -> ScaleSet:
+    """``build_scale_set`` through an .npz cache keyed by the arguments."""
     key = repr(sorted((k, v) for k, v in kw.items() if k != "log"))
     if path.exists():
         z = np.load(path, allow_pickle=False)
         if str(z["key"]) == key:
-            return PatchSet(z["patches"], z["features"], z["normals"], z["cloud"], list(z["names"]))
-    ps = build_patch_set(**kw)
+            return ScaleSet(z["axes"], z["features"], z["normals"], z["cloud"], list(z["names"]))
+    ss = build_scale_set(**kw)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp.npz")
-    np.savez(tmp, patches=ps.patches, features=ps.features, normals=ps.normals, cloud=ps.cloud,
-             names=np.array(ps.names), key=np.array(key))
+    np.savez(tmp, axes=ss.axes, features=ss.features, normals=ss.normals, cloud=ss.cloud,
+             names=np.array(ss.names), key=np.array(key))
     tmp.replace(path)
-    return ps
+    return ss

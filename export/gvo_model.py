@@ -1,18 +1,18 @@
-"""GVO-lite: the PyTorch model that scores candidate normals of a local patch (training only).
+"""GVO: the PyTorch model that scores a point's candidate normals (training and export only).
 
-A CPU-sized version of the paper's GVO (see README, "GVO design"): a per-point encoder with
-learned distance weights, a global context, an inlier-score branch that weights each point's
-features before the final max-pool, and an angle head over candidate vectors. The graph splits
-in two for inference (see export/gvo_export.py): ``encode`` once per patch, ``head`` per
-candidate, so the patch is never re-encoded for more candidates.
-
-Inputs are the per-point features of ``nglo_rt._core.PatchBuilder`` patches (patch frame: the
-query point at the origin, z = the patch's PCA normal facing the coarse normal).
+The candidates are the point's plane fits at the scales of ``nglo_rt._core.scale_fits`` (16 to
+512 nearest points); each comes with rotation-, translation- and scale-invariant features (how
+flat the neighbourhood is at that scale, how far the point lies off its plane, how much the
+candidate disagrees with the others). The network predicts each candidate's unoriented angle to
+the true normal (the paper's angle head, over candidates chosen by geometry instead of at
+random) and turns the predictions into blend weights, softmax(-angle / temperature); the
+runtime's normal is the dominant axis of the weighted candidates (``_core.blend_axes``).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import torch
 from torch import nn
@@ -20,90 +20,56 @@ from torch import nn
 
 @dataclasses.dataclass(frozen=True)
 class GvoShape:
-    # Patch levels (nglo_rt._core.PatchBuilder): counts[l] nearest points of a 1/factors[l]
-    # subsample of the cloud; level 0 is the cloud itself.
-    counts: tuple = (32, 16, 16)
-    factors: tuple = (1, 8, 64)
-    inputs: int = 5  # per-point features (kPatchFeatures): level-scaled xyz, |p|, level id
-    point: int = 32  # first per-point layer
-    feature: int = 48  # per-point feature width (second layer, context, code)
-    query: int = 32  # candidate-vector branch width
-    head: int = 64  # first head layer (second: head // 2)
-    distance_weights: bool = True  # w = sigmoid(b - a |p|) on the per-point features
-    inlier_score: bool = True  # score-weighted final max-pool
+    scales: tuple = (16, 32, 64, 128, 256, 512)  # must equal the core's (GVO_DEFAULTS["scales"])
+    features: int = 10  # per candidate (GVO_DEFAULTS["features"])
+    hidden: int = 96  # first layer: the candidate's own features + every candidate's (context)
+    head: int = 64  # second layer
 
     @property
-    def m(self) -> int:
-        return int(sum(self.counts))
+    def candidates(self) -> int:
+        return len(self.scales)
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
-        d["counts"], d["factors"] = list(self.counts), list(self.factors)
+        d["scales"] = list(self.scales)
         return d
 
 
 class GvoNet(nn.Module):
-    def __init__(self, shape: GvoShape = GvoShape()):
+    """features (B, S, F) -> (predicted angles (B, S) in radians, blend weights (B, S))."""
+
+    def __init__(self, shape: GvoShape = GvoShape(), mean=None, std=None):
         super().__init__()
         self.shape = shape
-        f, q, h = shape.feature, shape.query, shape.head
-        # w(0) ~ 0.98, w(1) ~ 0.27: start near-uniform, let training sharpen it.
-        self.dist_a = nn.Parameter(torch.tensor(5.0))
-        self.dist_b = nn.Parameter(torch.tensor(4.0))
-        self.pt1 = nn.Linear(shape.inputs, shape.point)
-        self.pt2 = nn.Linear(shape.point, f)
-        self.mix_local = nn.Linear(f, f)
-        self.mix_global = nn.Linear(f, f, bias=False)
-        self.score = nn.Linear(f, 1)
-        self.q1 = nn.Linear(3, q)
-        self.q2 = nn.Linear(q, q)
-        self.h1_code = nn.Linear(f, h)
-        self.h1_query = nn.Linear(q, h, bias=False)
-        self.h2 = nn.Linear(h, h // 2)
-        self.h3 = nn.Linear(h // 2, 1)
-
-    def encode(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """features (B, m, inputs) -> (head input (B, head), inlier scores (B, m) in (0.01, 1.01))."""
-        x = torch.relu(self.pt2(torch.relu(self.pt1(features))))
-        if self.shape.distance_weights:
-            r = features[..., 3:4]  # distance from the query point, common scale
-            x = x * torch.sigmoid(self.dist_b - self.dist_a * r)
-        context = x.max(dim=1).values
-        h = torch.relu(self.mix_local(x) + self.mix_global(context).unsqueeze(1))
-        s = 0.01 + torch.sigmoid(self.score(h))
-        if self.shape.inlier_score:
-            h = h * s
-        code = h.max(dim=1).values
-        return self.h1_code(code), s.squeeze(-1)
-
-    def head(self, code: torch.Tensor, candidates: torch.Tensor) -> torch.Tensor:
-        """code (B, head) from ``encode``, candidates (B, K, 3) unit -> angles (B, K), radians."""
-        qf = torch.relu(self.q2(torch.relu(self.q1(candidates))))
-        z = torch.relu(code.unsqueeze(1) + self.h1_query(qf))
-        return self.h3(torch.relu(self.h2(z))).squeeze(-1)
-
-    def forward(self, features: torch.Tensor, candidates: torch.Tensor):
-        code, scores = self.encode(features)
-        return self.head(code, candidates), scores
-
-
-class GvoEncoder(nn.Module):
-    """The export view of ``GvoNet.encode``: (head input, inlier scores)."""
-
-    def __init__(self, net: GvoNet):
-        super().__init__()
-        self.net = net
+        s, f, h = shape.candidates, shape.features, shape.hidden
+        # Feature standardisation from the training set, part of the exported graph.
+        self.register_buffer("mean", torch.zeros(f) if mean is None else torch.as_tensor(mean).float())
+        self.register_buffer("std", torch.ones(f) if std is None else torch.as_tensor(std).float())
+        self.register_buffer("which", torch.eye(s))  # the candidate's scale, one-hot
+        self.own = nn.Linear(f + s, h)
+        self.context = nn.Linear(s * f, h, bias=False)
+        self.hidden2 = nn.Linear(h, shape.head)
+        self.angle = nn.Linear(shape.head, 1)
+        self.log_temperature = nn.Parameter(torch.tensor(math.log(0.05)))
 
     def forward(self, features: torch.Tensor):
-        return self.net.encode(features)
+        x = (features - self.mean) / self.std
+        b = x.shape[0]
+        own = torch.cat([x, self.which.expand(b, -1, -1)], dim=-1)
+        h = torch.relu(self.own(own) + self.context(x.reshape(b, -1)).unsqueeze(1))
+        angles = self.angle(torch.relu(self.hidden2(h))).squeeze(-1)
+        weights = torch.softmax(-angles / self.log_temperature.exp(), dim=-1)
+        return angles, weights
 
 
-class GvoHead(nn.Module):
-    """The export view of ``GvoNet.head``."""
-
-    def __init__(self, net: GvoNet):
-        super().__init__()
-        self.net = net
-
-    def forward(self, code: torch.Tensor, candidates: torch.Tensor) -> torch.Tensor:
-        return self.net.head(code, candidates)
+def blend(axes: torch.Tensor, weights: torch.Tensor, steps: int = 3) -> torch.Tensor:
+    """The training twin of ``_core.blend_axes`` (same steps): the dominant axis of
+    sum_s w_s a_s a_s^T by power steps from the weighted mean of the axes aligned with a_0."""
+    sign = torch.where((axes * axes[:, :1]).sum(-1, keepdim=True) < 0, -1.0, 1.0)
+    v = (weights.unsqueeze(-1) * axes * sign).sum(1)
+    v = v / torch.linalg.vector_norm(v, dim=-1, keepdim=True).clamp_min(1e-12)
+    m = torch.einsum("ps,psi,psj->pij", weights, axes, axes)
+    for _ in range(steps):
+        v = torch.einsum("pij,pj->pi", m, v)
+        v = v / torch.linalg.vector_norm(v, dim=-1, keepdim=True).clamp_min(1e-12)
+    return v

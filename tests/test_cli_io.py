@@ -325,13 +325,14 @@ def test_subprocess_run_matches_api(tmp_path, reference):
 
 @pytest.mark.skipif(not MODEL_CARD.exists(), reason="the GVO model is not installed")
 def test_refined_path_with_confidence_matches_api(tmp_path):
-    np.save(tmp_path / "in.npy", sphere())
+    cloud = sphere(1000)  # GVO's largest scale needs 512 points
+    np.save(tmp_path / "in.npy", cloud)
     assert run(tmp_path / "in.npy", "-o", tmp_path / "out.npy", "--refine", "--confidence",
                "--threads", THREADS, "--seed", SEED) == 0
-    normals, confidence = nglo_rt.estimate(sphere(), refine=True, num_threads=THREADS, seed=SEED,
+    normals, confidence = nglo_rt.estimate(cloud, refine=True, num_threads=THREADS, seed=SEED,
                                            return_confidence=True)
     a = np.load(tmp_path / "out.npy")
-    assert a.shape == (N, 7)
+    assert a.shape == (1000, 7)
     np.testing.assert_array_equal(a[:, 3:6].astype(np.float32), normals)
     np.testing.assert_array_equal(a[:, 6].astype(np.float32), confidence)
     assert ((a[:, 6] >= 0) & (a[:, 6] <= 1)).all()

@@ -35,10 +35,11 @@ def test_shipped_model_is_small_and_documented():
     assert not set(training["data"]["val_shapes"]) & {c.split("/")[0] for c in training["data"]["train_clouds"]}
 
 
-def test_onnx_graphs_match_pytorch_on_identical_inputs():
+def test_onnx_graph_matches_pytorch_on_identical_inputs():
     torch = pytest.importorskip("torch")
     sys.path.insert(0, str(ROOT))
     from export.gvo_export import load_net
+    from export.gvo_model import blend
 
     card = load_card()
     weights = ROOT / card["exported_from"]
@@ -46,18 +47,24 @@ def test_onnx_graphs_match_pytorch_on_identical_inputs():
         pytest.skip(f"training weights not present at {weights}")
     net = load_net(weights)
     refiner = GvoRefiner(num_threads=1)
-    pts, normals = _sphere(3000, 0, noise=0.01)
-    builder = _core.PatchBuilder(_core.KnnIndex(pts), card["shape"]["counts"], card["shape"]["factors"])
-    _, features, _ = builder.build(np.arange(500), None, 1)
-    cand = _core.cap_candidates(np.tile(np.float32([0, 0, 1]), (500, 1)), 9, 0.5, 3, 1)
-    code, scores = refiner.encode(features)
-    angles = refiner.angles(code, cand)
+    pts, _ = _sphere(3000, 0, noise=0.01)
+    axes, features = _core.scale_fits(_core.KnnIndex(pts), np.arange(0, 3000, 5), 1)
+    angles, w = refiner.score(features)
     with torch.no_grad():
-        t_code, t_scores = net.encode(torch.from_numpy(features))
-        t_angles = net.head(t_code, torch.from_numpy(cand))
-    np.testing.assert_allclose(code, t_code.numpy(), atol=1e-4, rtol=1e-4)
-    np.testing.assert_allclose(scores, t_scores.numpy(), atol=1e-5)
-    np.testing.assert_allclose(angles, t_angles.numpy(), atol=1e-4)
+        t_angles, t_w = net(torch.from_numpy(features))
+        t_blend = blend(torch.from_numpy(axes), t_w).numpy()
+    np.testing.assert_allclose(angles, t_angles.numpy(), atol=1e-5)
+    np.testing.assert_allclose(w, t_w.numpy(), atol=1e-5)
+    np.testing.assert_allclose(w.sum(1), 1.0, atol=1e-5)
+    # The core's blend is the training twin's, up to the sign it then chooses.
+    core = _core.blend_axes(axes, w, None)
+    np.testing.assert_allclose(np.abs((core * t_blend).sum(1)), 1.0, atol=1e-5)
+
+
+def test_bad_feature_shapes_are_rejected():
+    refiner = GvoRefiner(num_threads=1)
+    with pytest.raises(ValueError, match=r"features must have shape \(P, 6, 10\)"):
+        refiner.score(np.zeros((4, 5, 10), np.float32))
 
 
 def test_refined_normals_are_unit_outward_and_repeatable():
@@ -76,14 +83,14 @@ def test_refinement_is_not_worse_than_pca_on_a_noisy_sphere():
         cos = np.abs((a * truth).sum(1)).clip(0, 1)
         return np.degrees(np.sqrt(np.mean(np.arccos(cos) ** 2)))
 
-    refined = rmse(nglo_rt.estimate(pts, num_threads=2))
+    refined = rmse(nglo_rt.estimate(pts, refine=True, num_threads=2))
     pca = min(rmse(nglo_rt.pca_normals(pts, k=k)) for k in (16, 32, 64, 128))
     assert refined <= pca
 
 
 def test_too_few_points_for_refinement_name_the_fallback():
     pts, _ = _sphere(100, 3)
-    with pytest.raises(ValueError, match=r"at least 256 points.*refine=False"):
+    with pytest.raises(ValueError, match=r"at least 512 points.*refine=False"):
         nglo_rt.estimate(pts, refine=True)
     assert nglo_rt.estimate(pts).shape == (100, 3)
 
@@ -106,17 +113,7 @@ def test_estimator_serves_many_clouds_from_several_threads():
         np.testing.assert_array_equal(a, b)
 
 
-def test_core_defaults_match_the_shipped_card():
+def test_core_scales_match_the_shipped_card():
     card = load_card()
-    d = _core.GVO_DEFAULTS
-    assert card["shape"]["counts"] == d["counts"] and card["shape"]["factors"] == d["factors"]
-    assert card["runtime"]["candidates"] == d["candidates"]
-    assert card["runtime"]["spread_deg"] == d["spread_deg"]
-    assert card["runtime"]["score_power"] == d["score_power"]
-
-
-def test_selection_options_are_validated():
-    with pytest.raises(ValueError, match="selection"):
-        GvoRefiner(num_threads=1, selection="best")
-    with pytest.raises(ValueError, match="at least 3"):
-        GvoRefiner(num_threads=1, candidates=2, selection="solve")
+    assert card["shape"]["scales"] == _core.GVO_DEFAULTS["scales"]
+    assert card["shape"]["features"] == _core.GVO_DEFAULTS["features"]

@@ -16,6 +16,7 @@
 #include "nglo_rt/ngl.hpp"
 #include "nglo_rt/patch.hpp"
 #include "nglo_rt/pca.hpp"
+#include "nglo_rt/scales.hpp"
 #include "nglo_rt/select.hpp"
 
 namespace py = pybind11;
@@ -171,39 +172,76 @@ PYBIND11_MODULE(_core, m) {
       py::arg("num_threads"));
 
   {
-    const nglo::GvoOptions g;  // runtime settings of the shipped model, single-sourced in C++
+    const nglo::GvoOptions g;  // runtime settings, single-sourced in C++
     py::dict gd;
-    gd["counts"] = g.counts;
-    gd["factors"] = g.factors;
-    gd["selection"] = g.selection;
-    gd["candidates"] = g.candidates;
-    gd["spread_deg"] = g.spread_deg;
-    gd["score_power"] = g.score_power;
+    gd["scales"] = std::vector<std::size_t>(nglo::kScales, nglo::kScales + nglo::kScaleCount);
+    gd["features"] = nglo::kScaleFeatures;
     gd["chunk"] = g.chunk;
     m.attr("GVO_DEFAULTS") = gd;
   }
 
+  m.def(
+      "scale_fits",
+      [](const nglo::KnnIndex& index, py::object rows, int num_threads) {
+        py::array_t<std::int64_t, py::array::c_style | py::array::forcecast> r;
+        const std::int64_t* rp = nullptr;
+        std::size_t count = index.size();
+        if (!rows.is_none()) {
+          r = rows.cast<py::array_t<std::int64_t, py::array::c_style | py::array::forcecast>>();
+          if (r.ndim() != 1) throw std::invalid_argument("rows must be one-dimensional");
+          rp = r.data();
+          count = static_cast<std::size_t>(r.shape(0));
+        }
+        const auto c = static_cast<py::ssize_t>(count);
+        const auto S = static_cast<py::ssize_t>(nglo::kScaleCount);
+        py::array_t<float> axes({c, S, py::ssize_t{3}});
+        py::array_t<float> features({c, S, static_cast<py::ssize_t>(nglo::kScaleFeatures)});
+        float* ap = axes.mutable_data();
+        float* fp = features.mutable_data();
+        {
+          py::gil_scoped_release release;
+          nglo::scale_fits(index, rp, count, num_threads, ap, fp);
+        }
+        return py::make_tuple(axes, features);
+      },
+      py::arg("index"), py::arg("rows"), py::arg("num_threads"));
+  m.def(
+      "blend_axes",
+      [](const Floats& axes, const Floats& weights, py::object sides) {
+        if (axes.ndim() != 3 || axes.shape(2) != 3 || weights.ndim() != 2 ||
+            weights.shape(0) != axes.shape(0) || weights.shape(1) != axes.shape(1))
+          throw std::invalid_argument("axes must be (P, S, 3) and weights (P, S)");
+        const auto c = axes.shape(0);
+        Floats sd;
+        const float* sp = nullptr;
+        if (!sides.is_none()) {
+          sd = sides.cast<Floats>();
+          if (rows3(sd, "sides") != static_cast<std::size_t>(c))
+            throw std::invalid_argument("sides must have one row per point");
+          sp = sd.data();
+        }
+        py::array_t<float> out({c, py::ssize_t{3}});
+        nglo::blend_axes(axes.data(), weights.data(), static_cast<std::size_t>(c),
+                         static_cast<std::size_t>(axes.shape(1)), sp, out.mutable_data());
+        return out;
+      },
+      py::arg("axes"), py::arg("weights"), py::arg("sides"));
+
   py::class_<nglo::GvoRefiner>(m, "GvoRefiner")
       .def(py::init([](const std::string& model_dir, const std::string& onnxruntime_library,
-                       std::size_t candidates, double spread_deg, int selection, int num_threads) {
+                       int num_threads) {
              nglo::GvoOptions o;
              o.model_dir = model_dir;
              o.onnxruntime_library = onnxruntime_library;
-             o.candidates = candidates;
-             o.spread_deg = spread_deg;
-             o.selection = selection;
              py::gil_scoped_release release;
              return std::make_unique<nglo::GvoRefiner>(o, num_threads);
            }),
-           py::arg("model_dir"), py::arg("onnxruntime_library"), py::arg("candidates"),
-           py::arg("spread_deg"), py::arg("selection"), py::arg("num_threads"))
-      .def_property_readonly("code_size", &nglo::GvoRefiner::code_size)
-      .def_property_readonly("patch_size", &nglo::GvoRefiner::patch_size)
+           py::arg("model_dir"), py::arg("onnxruntime_library"), py::arg("num_threads"))
       .def_property_readonly("min_points", &nglo::GvoRefiner::min_points)
       .def(
           "refine",
           [](const nglo::GvoRefiner& self, const nglo::KnnIndex& index, const Floats& coarse,
-             std::uint64_t seed, bool with_confidence) {
+             bool with_confidence) {
             if (rows3(coarse, "coarse") != index.size())
               throw std::invalid_argument("coarse must have one row per indexed point");
             const auto n = static_cast<py::ssize_t>(index.size());
@@ -214,49 +252,33 @@ PYBIND11_MODULE(_core, m) {
             float* fp = with_confidence ? confidence.mutable_data() : nullptr;
             {
               py::gil_scoped_release release;
-              self.refine(index, cp, seed, np_, fp);
+              self.refine(index, cp, np_, fp);
             }
             py::object conf = with_confidence ? py::object(confidence) : py::object(py::none());
             return py::make_tuple(normals, conf);
           },
-          py::arg("index"), py::arg("coarse"), py::arg("seed"), py::arg("confidence"))
+          py::arg("index"), py::arg("coarse"), py::arg("confidence"))
       .def(
-          "encode",
-          [](const nglo::GvoRefiner& self, const Floats& patches) {
-            if (patches.ndim() != 3 || patches.shape(2) != py::ssize_t(nglo::kPatchFeatures) ||
-                patches.shape(1) != py::ssize_t(self.patch_size()))
-              throw std::invalid_argument("features must have shape (P, m, 5)");
-            const auto c = patches.shape(0), mm = patches.shape(1);
-            py::array_t<float> code({c, static_cast<py::ssize_t>(self.code_size())});
-            py::array_t<float> scores({c, mm});
-            const float* pp = patches.data();
-            float* cp = code.mutable_data();
-            float* sp = scores.mutable_data();
+          "score",
+          [](const nglo::GvoRefiner& self, const Floats& features) {
+            if (features.ndim() != 3 || features.shape(1) != py::ssize_t(nglo::kScaleCount) ||
+                features.shape(2) != py::ssize_t(nglo::kScaleFeatures))
+              throw std::invalid_argument("features must have shape (P, " +
+                                          std::to_string(nglo::kScaleCount) + ", " +
+                                          std::to_string(nglo::kScaleFeatures) + ")");
+            const auto c = features.shape(0);
+            py::array_t<float> angles({c, py::ssize_t(nglo::kScaleCount)});
+            py::array_t<float> weights({c, py::ssize_t(nglo::kScaleCount)});
+            const float* fp = features.data();
+            float* ap = angles.mutable_data();
+            float* wp = weights.mutable_data();
             {
               py::gil_scoped_release release;
-              self.encode(pp, static_cast<std::size_t>(c), cp, sp);
+              self.score(fp, static_cast<std::size_t>(c), ap, wp);
             }
-            return py::make_tuple(code, scores);
+            return py::make_tuple(angles, weights);
           },
-          py::arg("features"))
-      .def(
-          "angles",
-          [](const nglo::GvoRefiner& self, const Floats& code, const Floats& candidates) {
-            if (candidates.ndim() != 3 || candidates.shape(2) != 3 || code.ndim() != 2 ||
-                code.shape(0) != candidates.shape(0))
-              throw std::invalid_argument("code must be (P, H) and candidates (P, K, 3)");
-            const auto c = candidates.shape(0), K = candidates.shape(1);
-            py::array_t<float> out({c, K});
-            const float* cp = code.data();
-            const float* vp = candidates.data();
-            float* op = out.mutable_data();
-            {
-              py::gil_scoped_release release;
-              self.angles(cp, vp, static_cast<std::size_t>(c), static_cast<std::size_t>(K), op);
-            }
-            return out;
-          },
-          py::arg("code"), py::arg("candidates"));
+          py::arg("features"));
 
   m.def(
       "weighted_plane_normals",

@@ -56,8 +56,7 @@ class NormalEstimator:
         if self._refiner is None:
             return coarse
         index = _core.KnnIndex(pts)
-        normals, confidence = self._refiner.refine(index, coarse, seed=self.seed,
-                                                   confidence=return_confidence)
+        normals, confidence = self._refiner.refine(index, coarse, confidence=return_confidence)
         return (normals, confidence) if return_confidence else normals
 
     def estimate_many(self, clouds: Iterable[Any]) -> list[np.ndarray]:

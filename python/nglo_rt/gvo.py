@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import importlib.util
 import json
-import math
 from pathlib import Path
 
 import numpy as np
@@ -12,12 +11,10 @@ import numpy as np
 from . import _core
 
 MODELS_DIR = Path(__file__).resolve().parent / "models"
-SELECTIONS = {"solve": 0, "argmin": 1, "plane": 2}
-DEFAULT_SELECTION = {v: k for k, v in SELECTIONS.items()}[_core.GVO_DEFAULTS["selection"]]
 
 
 def load_card(model_dir: str | Path = MODELS_DIR) -> dict:
-    """The model card (``models/gvo_card.json``): shape, runtime settings, training record."""
+    """The model card (``models/gvo_card.json``): shape, files and training record."""
     path = Path(model_dir) / "gvo_card.json"
     if not path.exists():
         raise FileNotFoundError(f"GVO model card not found at {path}")
@@ -37,52 +34,33 @@ def onnxruntime_library() -> Path:
 
 
 class GvoRefiner:
-    """The GVO model loaded once (two onnxruntime sessions in the C++ core).
+    """The GVO model loaded once (one onnxruntime session in the C++ core).
 
-    ``refine`` is safe to call from several threads. ``candidates``, ``spread_deg`` and
-    ``selection`` ("plane": the score-weighted plane; "solve": least squares over the angles of
-    candidates around it; "argmin": the best-scored candidate) override the shipped settings.
+    For every point, the core fits planes to its 16 ... 512 nearest points (``_core.scale_fits``);
+    the network predicts each fit's angle to the true normal and the refined normal is the
+    blend of the fits those predictions favour. ``refine`` is safe to call from several threads.
     """
 
-    def __init__(self, *, num_threads: int, model_dir: str | Path = MODELS_DIR,
-                 candidates: int | None = None, spread_deg: float | None = None,
-                 selection: str = DEFAULT_SELECTION):
+    def __init__(self, *, num_threads: int, model_dir: str | Path = MODELS_DIR):
         card = load_card(model_dir)
-        shape, runtime = card["shape"], card["runtime"]
-        d = _core.GVO_DEFAULTS
-        for key in ("counts", "factors"):  # the core builds the patches the model was trained on
-            if list(shape[key]) != list(d[key]):
-                raise ValueError(f"model card {key}={shape[key]} differs from the core's {d[key]}")
-        if float(runtime["score_power"]) != d["score_power"]:
-            raise ValueError("model card score_power differs from the core's")
-        if selection not in SELECTIONS:
-            raise ValueError(f"selection must be one of {sorted(SELECTIONS)}, got {selection!r}")
+        scales = list(card["shape"]["scales"])
+        if scales != list(_core.GVO_DEFAULTS["scales"]):  # the core fits what the model scores
+            raise ValueError(f"model card scales {scales} differ from the core's "
+                             f"{_core.GVO_DEFAULTS['scales']}")
         self.num_threads = num_threads
-        self.candidates = int(candidates if candidates is not None else runtime["candidates"])
-        self.spread_deg = float(spread_deg if spread_deg is not None else runtime["spread_deg"])
-        if selection == "solve" and self.candidates < 3:
-            raise ValueError("the least-squares selection needs at least 3 candidates")
-        self._core = _core.GvoRefiner(str(Path(model_dir)), str(onnxruntime_library()),
-                                      self.candidates, self.spread_deg, SELECTIONS[selection],
-                                      num_threads)
+        self._core = _core.GvoRefiner(str(Path(model_dir)), str(onnxruntime_library()), num_threads)
         self.min_points = int(self._core.min_points)
 
-    def encode(self, features: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(head input (P, H), inlier scores (P, m)) for patch features (P, m, 5) float32
-        (``_core.PatchBuilder.build``)."""
-        return self._core.encode(np.ascontiguousarray(features, dtype=np.float32))
+    def score(self, features: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(predicted angles (P, S) in radians, blend weights (P, S)) for candidate features
+        (P, S, F) float32 (``_core.scale_fits``)."""
+        return self._core.score(np.ascontiguousarray(features, dtype=np.float32))
 
-    def angles(self, code: np.ndarray, candidates: np.ndarray) -> np.ndarray:
-        """Predicted unoriented angles (P, K) of candidates (P, K, 3) float32."""
-        return self._core.angles(np.ascontiguousarray(code, dtype=np.float32),
-                                 np.ascontiguousarray(candidates, dtype=np.float32))
-
-    def refine(self, index: "_core.KnnIndex", coarse: np.ndarray, *, seed: int,
+    def refine(self, index: "_core.KnnIndex", coarse: np.ndarray, *,
                confidence: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
         """Refined unit normals (N, 3) float32 of the indexed points on the side of ``coarse``
         ((N, 3) unit, their NGL normals), and a confidence (N,) float32 in [0, 1]: the cosine of
-        the angle the head predicts for the chosen normal itself."""
+        the angle the network predicts for its blend."""
         if len(index) < self.min_points:
             raise ValueError(f"points: GVO needs at least {self.min_points} points, got {len(index)}")
-        return self._core.refine(index, np.ascontiguousarray(coarse, dtype=np.float32), seed,
-                                 confidence)
+        return self._core.refine(index, np.ascontiguousarray(coarse, dtype=np.float32), confidence)

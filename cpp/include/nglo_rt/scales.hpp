@@ -1,0 +1,37 @@
+// GVO inputs: plane fits of each point's neighbourhood at several scales, the candidate normals
+// the GVO network scores. Training (export/) and inference both compute them with this code, so
+// they cannot drift apart.
+#pragma once
+
+#include <cstddef>
+#include <cstdint>
+
+#include "nglo_rt/export.h"
+#include "nglo_rt/knn.hpp"
+
+namespace nglo {
+
+// The neighbourhood sizes: the k nearest points (the point itself included) for each candidate.
+constexpr std::size_t kScaleCount = 6;
+constexpr std::size_t kScales[kScaleCount] = {16, 32, 64, 128, 256, 512};
+// Per candidate s: log(sqrt(l0) / r_s), log(sqrt(l1) / r_s), log(sqrt(l2) / r_s) (covariance
+// eigenvalues, ascending, about the neighbours' mean), log(r_s / r_0), |mean . a_s| / r_s (how far
+// the point lies off its plane), then log(1 - |a_s . a_t|) for the other candidates t in scale
+// order. r_s = distance to the k-th neighbour. All invariant to rotation, translation and scale.
+constexpr std::size_t kScaleFeatures = 5 + kScaleCount - 1;
+
+// For `count` points (rows: indices into the cloud; nullptr = every point, in order): the unit
+// least-variance axis of each scale (count x kScaleCount x 3, largest component positive) and the
+// features above (count x kScaleCount x kScaleFeatures). Needs a cloud of at least kScales[last]
+// points. Deterministic; independent of num_threads.
+NGLO_API void scale_fits(const KnnIndex& index, const std::int64_t* rows, std::size_t count,
+                         int num_threads, float* axes, float* features);
+
+// One normal per point from weighted candidate axes (count x S x 3 unit; weights count x S,
+// >= 0): the dominant axis of sum_s w_s a_s a_s^T (sign-free, so the axes' signs do not matter),
+// by three power steps from the sign-aligned weighted mean; then turned to the side of `sides`
+// (count x 3; nullptr: the side of candidate 0). out: count x 3 unit.
+NGLO_API void blend_axes(const float* axes, const float* weights, std::size_t count, std::size_t S,
+                         const float* sides, float* out);
+
+}  // namespace nglo

@@ -1,0 +1,139 @@
+#include "nglo_rt/scales.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <stdexcept>
+#include <string>
+
+#include "eigen3.hpp"
+
+namespace nglo {
+
+namespace {
+
+// Fits of one neighbour row (self first, ascending distance) at every scale, from prefix sums of
+// x and x x^T relative to the point (well conditioned however far the cloud is from the origin).
+void fit_row(const double* xyz, std::size_t i, const std::int64_t* nb, const float* dist,
+             float* axes, float* features) {
+  const double* o = xyz + 3 * i;
+  double s1[3] = {0, 0, 0}, s2[3][3] = {{0, 0, 0}, {0, 0, 0}, {0, 0, 0}};
+  double r0 = 0;
+  std::size_t j = 0;
+  for (std::size_t s = 0; s < kScaleCount; ++s) {
+    const std::size_t k = kScales[s];
+    for (; j < k; ++j) {
+      double u[3];
+      for (int d = 0; d < 3; ++d) u[d] = xyz[3 * nb[j] + d] - o[d];
+      for (int r = 0; r < 3; ++r) {
+        s1[r] += u[r];
+        for (int c = r; c < 3; ++c) s2[r][c] += u[r] * u[c];
+      }
+    }
+    const double kk = static_cast<double>(k);
+    const double mean[3] = {s1[0] / kk, s1[1] / kk, s1[2] / kk};
+    double c[3][3];
+    for (int r = 0; r < 3; ++r)
+      for (int q = r; q < 3; ++q) c[r][q] = c[q][r] = s2[r][q] / kk - mean[r] * mean[q];
+    double values[3], vectors[3][3];
+    float* a = axes + 3 * s;
+    float* f = features + kScaleFeatures * s;
+    const double radius = std::max(double(dist[k - 1]), 1e-300);
+    if (s == 0) r0 = radius;
+    if (c[0][0] + c[1][1] + c[2][2] <= 0.0) {  // all neighbours coincide: no plane
+      a[0] = 0.0f, a[1] = 0.0f, a[2] = 1.0f;
+      std::fill(f, f + 5, 0.0f);
+      continue;
+    }
+    detail::symmetric_eigen3(c, values, vectors);
+    const double* n = vectors[0];
+    int big = 0;
+    for (int d = 1; d < 3; ++d)
+      if (std::fabs(n[d]) > std::fabs(n[big])) big = d;
+    const double len = std::sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2]) * (n[big] < 0 ? -1.0 : 1.0);
+    for (int d = 0; d < 3; ++d) a[d] = static_cast<float>(n[d] / len);
+    const double floor = 1e-14 * radius * radius;  // keeps the logs finite on exact planes
+    for (int e = 0; e < 3; ++e)
+      f[e] = static_cast<float>(0.5 * std::log(std::max(values[e], floor) / (radius * radius)));
+    f[3] = static_cast<float>(std::log(radius / r0));
+    f[4] = static_cast<float>(std::fabs(mean[0] * a[0] + mean[1] * a[1] + mean[2] * a[2]) / radius);
+  }
+  for (std::size_t s = 0; s < kScaleCount; ++s) {
+    float* f = features + kScaleFeatures * s + 5;
+    for (std::size_t t = 0; t < kScaleCount; ++t) {
+      if (t == s) continue;
+      const float* a = axes + 3 * s;
+      const float* b = axes + 3 * t;
+      const double cos = std::fabs(double(a[0]) * b[0] + double(a[1]) * b[1] + double(a[2]) * b[2]);
+      *f++ = static_cast<float>(std::log(std::max(1.0 - cos, 1e-7)));
+    }
+  }
+}
+
+}  // namespace
+
+void scale_fits(const KnnIndex& index, const std::int64_t* rows, std::size_t count,
+                int num_threads, float* axes, float* features) {
+  const std::size_t k = kScales[kScaleCount - 1];
+  if (index.size() < k)
+    throw std::invalid_argument("scale fits need at least " + std::to_string(k) + " points, got " +
+                                std::to_string(index.size()));
+  if (axes == nullptr || features == nullptr) throw std::invalid_argument("null output pointer");
+  const double* xyz = index.centred_points();
+  const std::size_t A = 3 * kScaleCount, F = kScaleFeatures * kScaleCount;
+  if (rows == nullptr) {
+    if (count != index.size()) throw std::invalid_argument("count must equal the cloud size");
+    index.visit_self(k, num_threads, [&](std::size_t i, const std::int64_t* nb, const float* d) {
+      fit_row(xyz, i, nb, d, axes + A * i, features + F * i);
+    });
+    return;
+  }
+  for (std::size_t s = 0; s < count; ++s)
+    if (rows[s] < 0 || static_cast<std::size_t>(rows[s]) >= index.size())
+      throw std::invalid_argument("row " + std::to_string(rows[s]) + " is not a point index");
+  index.visit_rows(rows, count, k, num_threads,
+                   [&](std::size_t s, const std::int64_t* nb, const float* d) {
+                     fit_row(xyz, static_cast<std::size_t>(rows[s]), nb, d, axes + A * s,
+                             features + F * s);
+                   });
+}
+
+void blend_axes(const float* axes, const float* weights, std::size_t count, std::size_t S,
+                const float* sides, float* out) {
+  if (axes == nullptr || weights == nullptr || out == nullptr)
+    throw std::invalid_argument("null pointer passed to blend_axes");
+  if (S == 0) throw std::invalid_argument("blend_axes needs at least one candidate");
+  for (std::size_t p = 0; p < count; ++p) {
+    const float* a = axes + 3 * S * p;
+    const float* w = weights + S * p;
+    double v[3] = {0, 0, 0}, M[3][3] = {{0, 0, 0}, {0, 0, 0}, {0, 0, 0}};
+    for (std::size_t s = 0; s < S; ++s) {
+      const float* as = a + 3 * s;
+      const double ws = std::max(0.0, double(w[s]));
+      const double dot = double(as[0]) * a[0] + double(as[1]) * a[1] + double(as[2]) * a[2];
+      const double sg = dot < 0 ? -ws : ws;
+      for (int r = 0; r < 3; ++r) {
+        v[r] += sg * as[r];
+        for (int c = 0; c < 3; ++c) M[r][c] += ws * double(as[r]) * as[c];
+      }
+    }
+    double len = std::sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]);
+    if (!(len > 0)) {  // no weight at all: candidate 0
+      for (int d = 0; d < 3; ++d) v[d] = a[d];
+      len = 1;
+    }
+    for (int d = 0; d < 3; ++d) v[d] /= len;
+    for (int it = 0; it < 3; ++it) {
+      double u[3];
+      for (int r = 0; r < 3; ++r) u[r] = M[r][0] * v[0] + M[r][1] * v[1] + M[r][2] * v[2];
+      const double l = std::sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2]);
+      if (!(l > 0)) break;
+      for (int d = 0; d < 3; ++d) v[d] = u[d] / l;
+    }
+    const float* side = sides ? sides + 3 * p : a;
+    const double dot = v[0] * side[0] + v[1] * side[1] + v[2] * side[2];
+    const double sg = dot < 0 ? -1.0 : 1.0;
+    for (int d = 0; d < 3; ++d) out[3 * p + d] = static_cast<float>(sg * v[d]);
+  }
+}
+
+}  // namespace nglo
