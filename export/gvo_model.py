@@ -24,6 +24,7 @@ class GvoShape:
     features: int = 10  # per candidate (GVO_DEFAULTS["features"])
     hidden: int = 96  # first layer: the candidate's own features + every candidate's (context)
     head: int = 64  # second layer
+    context: bool = True  # False: each candidate judged from its own features alone (ablation)
 
     @property
     def candidates(self) -> int:
@@ -47,7 +48,7 @@ class GvoNet(nn.Module):
         self.register_buffer("std", torch.ones(f) if std is None else torch.as_tensor(std).float())
         self.register_buffer("which", torch.eye(s))  # the candidate's scale, one-hot
         self.own = nn.Linear(f + s, h)
-        self.context = nn.Linear(s * f, h, bias=False)
+        self.context = nn.Linear(s * f, h, bias=False) if shape.context else None
         self.hidden2 = nn.Linear(h, shape.head)
         self.angle = nn.Linear(shape.head, 1)
         self.log_temperature = nn.Parameter(torch.tensor(math.log(0.05)))
@@ -56,7 +57,10 @@ class GvoNet(nn.Module):
         x = (features - self.mean) / self.std
         b = x.shape[0]
         own = torch.cat([x, self.which.expand(b, -1, -1)], dim=-1)
-        h = torch.relu(self.own(own) + self.context(x.reshape(b, -1)).unsqueeze(1))
+        h = self.own(own)
+        if self.shape.context:
+            h = h + self.context(x.reshape(b, -1)).unsqueeze(1)
+        h = torch.relu(h)
         angles = self.angle(torch.relu(self.hidden2(h))).squeeze(-1)
         weights = torch.softmax(-angles / self.log_temperature.exp(), dim=-1)
         return angles, weights

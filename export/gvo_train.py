@@ -86,6 +86,36 @@ def validate(net: GvoNet, val: ScaleSet, limit: int | None = 20000) -> dict:
     return out
 
 
+def fit(net: GvoNet, opt, gen, train: ScaleSet, *, steps: int, batch: int, lr: float,
+        start: int = 0, wall: float = 0.0, every: int = 500, on_checkpoint=None,
+        loss_weights: tuple = (0.5, 1.0, 1.0)) -> float:
+    """Adam with a cosine schedule from step ``start`` to ``steps``; calls
+    ``on_checkpoint(step, wall_s, mean losses in degrees)`` every ``every`` steps and at the end.
+    Returns the wall time. ``loss_weights``: (angle L1, expected angle, blend angle)."""
+    sched = lambda s: 0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * s / steps))
+    axes_t, feats_t = torch.from_numpy(train.axes), torch.from_numpy(train.features)
+    normals_t, err_t = torch.from_numpy(train.normals), torch.from_numpy(train.errors())
+    t0 = time.time() - wall
+    running = []
+    for step in range(start, steps):
+        for g in opt.param_groups:
+            g["lr"] = lr * sched(step)
+        pick = torch.randint(len(train), (batch,), generator=gen)
+        angles, weights = net(feats_t[pick])
+        err = err_t[pick]
+        parts = ((angles - err).abs().mean(), (weights * err).sum(1).mean(),
+                 unoriented_angle(blend(axes_t[pick], weights), normals_t[pick]).mean())
+        loss = sum(w * x for w, x in zip(loss_weights, parts))
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        running.append([x.item() for x in parts])
+        if on_checkpoint and ((step + 1) % every == 0 or step + 1 == steps):
+            on_checkpoint(step + 1, time.time() - t0, np.degrees(np.mean(running, axis=0)))
+            running.clear()
+    return time.time() - t0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", default="export/runs/gvo")
@@ -135,47 +165,28 @@ def main(argv=None) -> int:
             gen.set_state(state["gen"])
             step, wall = state["step"], state["wall"]
             print(f"resumed at step {step}", flush=True)
-    sched = lambda s: 0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * s / args.steps))
-    axes_t, feats_t = torch.from_numpy(train.axes), torch.from_numpy(train.features)
-    normals_t, err_t = torch.from_numpy(train.normals), torch.from_numpy(train.errors())
     log = open(out / "log.jsonl", "a")
-    t0 = time.time() - wall
-    running = []
-    while step < args.steps:
-        for g in opt.param_groups:
-            g["lr"] = args.lr * sched(step)
-        pick = torch.randint(len(train), (args.batch,), generator=gen)
-        angles, weights = net(feats_t[pick])
-        err = err_t[pick]
-        loss_angle = (angles - err).abs().mean()
-        loss_choice = (weights * err).sum(1).mean()
-        loss_blend = unoriented_angle(blend(axes_t[pick], weights), normals_t[pick]).mean()
-        loss = 0.5 * loss_angle + loss_choice + loss_blend
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-        step += 1
-        running.append((loss_angle.item(), loss_choice.item(), loss_blend.item()))
-        if step % args.checkpoint_every == 0 or step == args.steps:
-            wall = time.time() - t0
-            r = np.degrees(np.mean(running, axis=0))
-            running.clear()
-            rec = {"step": step, "wall_s": round(wall, 1), "angle_l1_deg": float(r[0]),
-                   "choice_deg": float(r[1]), "blend_deg": float(r[2])}
-            v = validate(net, val)
-            rec.update({k: x for k, x in v.items() if k != "per_category"})
-            print(json.dumps(rec), flush=True)
-            log.write(json.dumps(rec) + "\n")
-            log.flush()
-            tmp = out / "checkpoint.tmp"
-            torch.save({"model": net.state_dict(), "opt": opt.state_dict(), "gen": gen.get_state(),
-                        "step": step, "wall": wall, "args": run_args}, tmp)
-            tmp.replace(ckpt)
+
+    def checkpoint(step: int, wall: float, losses: np.ndarray) -> None:
+        rec = {"step": step, "wall_s": round(wall, 1), "angle_l1_deg": float(losses[0]),
+               "choice_deg": float(losses[1]), "blend_deg": float(losses[2])}
+        v = validate(net, val)
+        rec.update({k: x for k, x in v.items() if k != "per_category"})
+        print(json.dumps(rec), flush=True)
+        log.write(json.dumps(rec) + "\n")
+        log.flush()
+        tmp = out / "checkpoint.tmp"
+        torch.save({"model": net.state_dict(), "opt": opt.state_dict(), "gen": gen.get_state(),
+                    "step": step, "wall": wall, "args": run_args}, tmp)
+        tmp.replace(ckpt)
+
+    wall = fit(net, opt, gen, train, steps=args.steps, batch=args.batch, lr=args.lr, start=step,
+               wall=wall, every=args.checkpoint_every, on_checkpoint=checkpoint)
     final = validate(net, val, limit=None)
     torch.save({"model": net.state_dict(), "shape": shape.to_dict()}, out / "gvo.pt")
     record = {
         "command": "python -m export.gvo_train " + " ".join(sys.argv[1:] if argv is None else argv),
-        "args": run_args, "shape": shape.to_dict(), "seed": args.seed, "steps": step,
+        "args": run_args, "shape": shape.to_dict(), "seed": args.seed, "steps": args.steps,
         "wall_s": round(wall, 1), "torch": torch.__version__,
         "machine": f"{platform.machine()}, {args.threads} threads",
         "data": {"train_clouds": sorted({train.names[c] for c in np.unique(train.cloud)}),

@@ -8,7 +8,6 @@
 
 #include "nglo_rt/scales.hpp"
 #include "ort_runtime.hpp"
-#include "parallel.hpp"
 
 namespace nglo {
 
@@ -53,24 +52,29 @@ void GvoRefiner::refine(const KnnIndex& index, const float* coarse, float* norma
     throw std::invalid_argument("GVO needs at least " + std::to_string(min_points()) +
                                 " points, got " + std::to_string(n));
   if (coarse == nullptr || normals == nullptr) throw std::invalid_argument("null pointer passed to refine");
-  // The fits of every point first (one kNN pass), then the network chunk by chunk.
-  std::vector<float> axes(n * S * 3), features(n * S * kScaleFeatures);
-  scale_fits(index, nullptr, n, s.threads, axes.data(), features.data());
+  // Chunks follow the kd-tree's leaf order, so each chunk's neighbour searches stay in cache;
+  // fits, scores and blends of one chunk at a time bound the memory. Rows go back by index.
   const std::size_t chunk = std::min(s.options.chunk, n);
-  std::vector<float> angles(chunk * S), weights(chunk * S);
+  const std::size_t* order = index.leaf_order();
+  std::vector<std::int64_t> rows(chunk);
+  std::vector<float> axes(chunk * S * 3), features(chunk * S * kScaleFeatures), angles(chunk * S),
+      weights(chunk * S), sides(chunk * 3), out(chunk * 3);
   for (std::size_t begin = 0; begin < n; begin += chunk) {
     const std::size_t c = std::min(chunk, n - begin);
-    score(features.data() + begin * S * kScaleFeatures, c, angles.data(), weights.data());
-    detail::parallel_for(c, 512, s.threads, [&](std::size_t b, std::size_t e) {
-      blend_axes(axes.data() + 3 * S * (begin + b), weights.data() + S * b, e - b, S,
-                 coarse + 3 * (begin + b), normals + 3 * (begin + b));
-      if (confidence == nullptr) return;
-      for (std::size_t j = b; j < e; ++j) {  // the network's own verdict on its blend
-        double a = 0;
-        for (std::size_t t = 0; t < S; ++t) a += double(weights[S * j + t]) * angles[S * j + t];
-        confidence[begin + j] = static_cast<float>(std::cos(std::fmin(std::fmax(a, 0.0), M_PI / 2)));
-      }
-    });
+    for (std::size_t j = 0; j < c; ++j) {
+      rows[j] = static_cast<std::int64_t>(order[begin + j]);
+      std::copy(coarse + 3 * rows[j], coarse + 3 * rows[j] + 3, sides.data() + 3 * j);
+    }
+    scale_fits(index, rows.data(), c, s.threads, axes.data(), features.data());
+    score(features.data(), c, angles.data(), weights.data());
+    blend_axes(axes.data(), weights.data(), c, S, sides.data(), out.data());
+    for (std::size_t j = 0; j < c; ++j) {
+      std::copy(out.data() + 3 * j, out.data() + 3 * j + 3, normals + 3 * rows[j]);
+      if (confidence == nullptr) continue;
+      double a = 0;  // the network's own verdict on its blend
+      for (std::size_t t = 0; t < S; ++t) a += double(weights[S * j + t]) * angles[S * j + t];
+      confidence[rows[j]] = static_cast<float>(std::cos(std::fmin(std::fmax(a, 0.0), M_PI / 2)));
+    }
   }
 }
 

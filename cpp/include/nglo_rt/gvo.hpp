@@ -15,7 +15,7 @@ namespace nglo {
 struct NGLO_API GvoOptions {
   std::string model_dir;            // holds gvo.onnx
   std::string onnxruntime_library;  // path of libonnxruntime.so; "" = the loader's search path
-  std::size_t chunk = 4096;         // points per onnxruntime call (bounds memory)
+  std::size_t chunk = 8192;         // points per fit + onnxruntime call (bounds memory)
 };
 
 // The GVO network scores each point's candidate normals, its plane fits at the scales of

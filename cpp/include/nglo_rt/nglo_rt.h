@@ -78,9 +78,10 @@ NGLO_API nglo_status nglo_estimator_create(const char* model_dir, const char* on
 /* Frees an estimator; NULL is ignored. */
 NGLO_API void nglo_estimator_destroy(nglo_estimator* estimator);
 
-/* Oriented, outward unit normals (n x 3 float32) for n >= 192 points (n x 3 float64), and if
+/* Oriented, outward unit normals (n x 3 float32) for n >= 512 points (n x 3 float64), and if
  * confidence is not NULL a per-point confidence in [0, 1] (n float32). The same result as
- * Python's nglo_rt.estimate(points, seed=seed, num_threads=...) with the same thread count. */
+ * Python's nglo_rt.estimate(points, refine=True, seed=seed, num_threads=...) with the same
+ * thread count. */
 NGLO_API nglo_status nglo_estimate(const nglo_estimator* estimator, const double* points, size_t n,
                                    uint64_t seed, float* normals, float* confidence);
 

@@ -1,86 +1,76 @@
-"""GVO's selection step compared: the score-weighted plane alone, the least-squares solve over a
-few candidates' predicted angles, and the published argmin over many random candidates.
+"""GVO's selection compared on the same candidates: NGL's own multi-scale rule (no network), the
+argmin of the network's predicted angles, and its blend (the runtime's), with each stage's cost.
 
-Each variant runs on the same patches (the 5000 evaluation points of each cloud, NGL's normals
-as the side) with the shipped model; times are the selection's own cost per point, scaled to
-100k points (the shared NGL + patch + encoder cost is reported separately).
+The candidates are every point's plane fits at 16 ... 512 neighbours (``_core.scale_fits``);
+metrics are on the 5000 evaluation points of each cloud, NGL's normals giving the side. Times
+are per 100k points, for the whole cloud (the runtime refines every point).
 """
 
 from __future__ import annotations
 
-import math
 import time
 
 import numpy as np
 
 from .. import _core
-from .._select import argmin_candidate, solve_from_angles, weighted_plane_normals
-from ..gvo import GvoRefiner, load_card
+from ..gvo import GvoRefiner
 from ..ngl import ngl_normals
 from .datasets import load_cloud
 from .metrics import angular_errors, rmse
 
 SHAPES = ("fertility", "fox", "box_union", "star_prism")
-CANDIDATES_PER_CALL = 1 << 17
 CATEGORIES = ("no_noise", "noise_med", "density_gradient")
-# (label, selection, candidates, cap half-angle in degrees)
-VARIANTS = (
-    ("NGL normal (no GVO)", "ngl", 0, 0.0),
-    ("weighted plane (0 candidates)", "plane", 0, 0.0),
-    ("solve, 8 candidates, 30 deg cap", "solve", 8, 30.0),
-    ("solve, 16 candidates, 30 deg cap", "solve", 16, 30.0),
-    ("solve, 32 candidates, 30 deg cap", "solve", 32, 30.0),
-    ("argmin, 16 candidates, 30 deg cap", "argmin", 16, 30.0),
-    ("argmin, 500 candidates, 30 deg cap", "argmin", 500, 30.0),
-    ("argmin, 4000 candidates, 90 deg cap (published)", "argmin", 4000, 90.0),
-)
+HEURISTIC_SCALES = 4  # NGL's rule (cpp/src/pca.cpp) runs over the first 4 scales
+
+
+def ngl_rule(features: np.ndarray) -> np.ndarray:
+    """Index of the scale NGL's multi-scale PCA picks: least surface variation, each halving of
+    the scale needing to be twice as flat (the rule of cpp/src/pca.cpp)."""
+    lam = np.exp(2.0 * features[:, :HEURISTIC_SCALES, :3].astype(np.float64))
+    variation = lam[..., 0] / lam.sum(-1) * 2.0 ** np.arange(HEURISTIC_SCALES - 1, -1, -1)
+    return variation.argmin(1)
 
 
 def run(*, n_points: int = 100_000, threads: int = 2) -> str:
-    card = load_card()
     refiner = GvoRefiner(num_threads=threads)
-    per = {v[0]: ([], [], []) for v in VARIANTS}
-    shared = []
+    labels = ("NGL normal (its rule over 4 scales, no network)", "GVO, argmin of predicted angles",
+              "GVO, blend (runtime)")
+    per = {k: ([], []) for k in labels}
+    t_fit, t_net, t_blend = [], [], []
     for shape in SHAPES:
         for category in CATEGORIES:
             cloud = load_cloud(shape, category, n_points=n_points)
-            rows = cloud.eval_idx.astype(np.int64)
             coarse, _ = ngl_normals(cloud.points, num_threads=threads, seed=0)
+            index = _core.KnnIndex(cloud.points)
+            scale = 1e5 / cloud.n_points
             t0 = time.perf_counter()
-            builder = _core.PatchBuilder(_core.KnnIndex(cloud.points), card["shape"]["counts"],
-                                         card["shape"]["factors"])
-            patches, features, frames = builder.build(rows, coarse, threads)
-            code, scores = refiner.encode(features)
-            plane = weighted_plane_normals(patches, scores, card["runtime"]["score_power"])
-            shared.append((time.perf_counter() - t0) / len(rows))
+            axes, features = _core.scale_fits(index, None, threads)
+            t1 = time.perf_counter()
+            angles, weights = refiner.score(features)
+            t2 = time.perf_counter()
+            blended = _core.blend_axes(axes, weights, coarse)
+            t3 = time.perf_counter()
+            t_fit.append((t1 - t0) * scale)
+            t_net.append((t2 - t1) * scale)
+            t_blend.append((t3 - t2) * scale)
+            rows = cloud.eval_idx
+            r = np.arange(len(rows))
+            picks = {labels[0]: axes[rows][r, ngl_rule(features[rows])],
+                     labels[1]: axes[rows][r, angles[rows].argmin(1)],
+                     labels[2]: blended[rows]}
             truth = cloud.normals[rows]
-            for label, selection, k, spread in VARIANTS:
-                t0 = time.perf_counter()
-                if selection == "ngl":
-                    world = coarse[rows]
-                else:
-                    local = plane
-                    if selection != "plane":
-                        pick = solve_from_angles if selection == "solve" else argmin_candidate
-                        step = max(1, CANDIDATES_PER_CALL // k)  # bounds onnxruntime's memory
-                        local = np.concatenate([
-                            pick(cand, refiner.angles(code[b:b + step], cand))
-                            for b in range(0, len(rows), step)
-                            for cand in [_core.cap_candidates(plane[b:b + step], k,
-                                                              math.radians(spread), b, threads)]])
-                    world = np.einsum("pji,pj->pi", frames, local)
-                    side = np.sign(np.einsum("pi,pi->p", world, coarse[rows]))
-                    world = world * np.where(side == 0, 1.0, side)[:, None]
-                seconds = (time.perf_counter() - t0) / len(rows)
-                per[label][0].append(rmse(angular_errors(world, truth, oriented=False)))
-                per[label][1].append(rmse(angular_errors(world, truth, oriented=True)))
-                per[label][2].append(seconds)
+            for label, n in picks.items():
+                side = np.sign(np.einsum("pi,pi->p", n, coarse[rows]))
+                n = n * np.where(side == 0, 1.0, side)[:, None]
+                per[label][0].append(rmse(angular_errors(n, truth, oriented=False)))
+                per[label][1].append(rmse(angular_errors(n, truth, oriented=True)))
     n_clouds = len(SHAPES) * len(CATEGORIES)
     lines = [f"GVO selection on {n_clouds} clouds ({', '.join(SHAPES)} x {', '.join(CATEGORIES)}), "
-             f"{n_points} points, 5000 evaluation points each, {threads} threads. Shared cost "
-             f"(patches + encoder + weighted plane): {np.mean(shared) * 1e5:.2f} s per 100k points.",
-             "", "| selection | RMSE_U | RMSE_O | extra s per 100k points |", "|---|---|---|---|"]
-    for label, *_ in VARIANTS:
-        u, o, s = per[label]
-        lines.append(f"| {label} | {np.mean(u):.2f} | {np.mean(o):.2f} | {np.mean(s) * 1e5:.2f} |")
+             f"{n_points} points, 5000 evaluation points each, {threads} threads. Cost per 100k "
+             f"points: plane fits at 6 scales {np.mean(t_fit):.2f} s, network {np.mean(t_net):.2f} s, "
+             f"blend {np.mean(t_blend):.3f} s.",
+             "", "| selection | candidates | RMSE_U | RMSE_O |", "|---|---|---|---|"]
+    for label, k in zip(labels, (4, 6, 6)):
+        u, o = per[label]
+        lines.append(f"| {label} | {k} | {np.mean(u):.2f} | {np.mean(o):.2f} |")
     return "\n".join(lines)

@@ -1,0 +1,149 @@
+"""GVO ablation: variants trained like the shipped model (same data, seed and steps), scored on
+held-out training meshes and on the benchmark's evaluation points (unoriented RMSE, which needs
+no NGL fit: the candidates are the same plane fits the runtime computes).
+
+    python -m export.gvo_ablation --out bench_out/gvo_ablation.md
+
+Rows: NGL's own multi-scale rule (no network), the best single scale per category (an oracle
+no single setting reaches), the shipped design, and one change each: argmin of the predicted
+angles instead of the blend, fewer scales (largest 256 or 128 neighbours), no agreement
+features between candidates, no context (each candidate judged alone), the angle loss alone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from nglo_rt import _core
+from nglo_rt.bench import datasets
+
+from .gvo_data import ScaleSet, cached_scale_set
+from .gvo_model import GvoNet, GvoShape
+from .gvo_train import VAL_SHAPES, fit, heuristic_choice
+
+# (label, scales kept, agreement features, context, loss weights, selection)
+VARIANTS = (
+    ("shipped: 6 scales (16-512), blend", 6, True, True, (0.5, 1.0, 1.0), "blend"),
+    ("argmin of predicted angles", 6, True, True, (0.5, 1.0, 1.0), "argmin"),
+    ("5 scales (16-256)", 5, True, True, (0.5, 1.0, 1.0), "blend"),
+    ("4 scales (16-128, NGL's)", 4, True, True, (0.5, 1.0, 1.0), "blend"),
+    ("no agreement features", 6, False, True, (0.5, 1.0, 1.0), "blend"),
+    ("no context (candidates judged alone)", 6, True, False, (0.5, 1.0, 1.0), "blend"),
+    ("angle loss only", 6, True, True, (1.0, 0.0, 0.0), "blend"),
+)
+
+
+def keep(ss: ScaleSet, scales: int, agreement: bool) -> ScaleSet:
+    """The first ``scales`` candidates; each one's agreement terms with the others kept (the
+    first scales - 1 of its block, which lists the other scales in order) or dropped."""
+    f = ss.features[:, :scales, :5 + (scales - 1 if agreement else 0)]
+    return ScaleSet(np.ascontiguousarray(ss.axes[:, :scales]), np.ascontiguousarray(f), ss.normals,
+                    ss.cloud, ss.names)
+
+
+def bench_set(threads: int) -> ScaleSet:
+    """The candidates at the 5000 evaluation points of every benchmark cloud."""
+    out = {k: [] for k in ("axes", "features", "normals", "cloud")}
+    names = []
+    for shape in datasets.list_shapes():
+        for category in datasets.CATEGORIES:
+            cloud = datasets.load_cloud(shape, category)
+            axes, feats = _core.scale_fits(_core.KnnIndex(cloud.points), cloud.eval_idx, threads)
+            out["axes"].append(axes)
+            out["features"].append(feats)
+            out["normals"].append(cloud.normals[cloud.eval_idx].astype(np.float32))
+            out["cloud"].append(np.full(len(axes), len(names), np.int32))
+            names.append(f"{shape}/{category}/100000")
+    return ScaleSet(*(np.concatenate(out[k]) for k in ("axes", "features", "normals", "cloud")), names)
+
+
+def category_rmse(err: np.ndarray, ss: ScaleSet) -> dict:
+    """Mean over clouds of each cloud's RMSE (deg), per category, as the benchmark averages."""
+    per_cloud = {}
+    for c in np.unique(ss.cloud):
+        m = ss.cloud == c
+        per_cloud[ss.names[c]] = float(np.degrees(np.sqrt(np.mean(err[m] ** 2))))
+    out = {}
+    for cat in datasets.CATEGORIES:
+        vals = [v for k, v in per_cloud.items() if k.split("/")[1] == cat]
+        if vals:
+            out[cat] = float(np.mean(vals))
+    return out
+
+
+@torch.no_grad()
+def variant_errors(net: GvoNet, ss: ScaleSet, selection: str) -> np.ndarray:
+    angles, weights = net(torch.from_numpy(ss.features))
+    if selection == "argmin":
+        return ss.errors()[np.arange(len(ss)), angles.numpy().argmin(1)]
+    normals = _core.blend_axes(ss.axes, weights.numpy(), None)
+    return np.arccos(np.clip(np.abs((normals * ss.normals).sum(1)), 0, 1))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", default="bench_out/gvo_ablation.md")
+    ap.add_argument("--steps", type=int, default=6000)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--data-cache", default="export/runs/examples.npz")
+    args = ap.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    data = cached_scale_set(Path(args.data_cache), per_cloud=1200, seed=args.seed, mesh_dir=None,
+                            threads=args.threads)
+    shape_of = np.array([n.split("/")[0] for n in data.names])
+    is_val = np.isin(shape_of[data.cloud], VAL_SHAPES)
+    train_all, val_all = data.subset(~is_val), data.subset(is_val)
+    t = time.time()
+    bench_all = bench_set(args.threads)
+    print(f"benchmark candidates: {len(bench_all)} points, {time.time() - t:.0f} s", flush=True)
+
+    rows = []
+    def add(label, val_err, bench_err):
+        v, b = category_rmse(val_err, val_all), category_rmse(bench_err, bench_all)
+        rows.append((label, float(np.mean(list(v.values()))), b))
+        print(label, rows[-1][1], np.mean(list(b.values())), flush=True)
+
+    pick = lambda ss: ss.errors()[np.arange(len(ss)), heuristic_choice(ss.features)]
+    add("NGL's multi-scale rule (no network)", pick(val_all), pick(bench_all))
+    for label, scales, agreement, context, weights, selection in VARIANTS:
+        train, val, bench = (keep(s, scales, agreement) for s in (train_all, val_all, bench_all))
+        shape = GvoShape(scales=GvoShape.scales[:scales], features=train.features.shape[-1],
+                         context=context)
+        flat = train.features.reshape(-1, shape.features).astype(np.float64)
+        torch.manual_seed(args.seed)
+        net = GvoNet(shape, mean=flat.mean(0), std=flat.std(0) + 1e-6)
+        opt = torch.optim.Adam(net.parameters(), lr=2e-3)
+        gen = torch.Generator().manual_seed(args.seed)
+        fit(net, opt, gen, train, steps=args.steps, batch=512, lr=2e-3, loss_weights=weights)
+        net.eval()
+        add(label, variant_errors(net, val, selection), variant_errors(net, bench, selection))
+
+    cats = list(datasets.CATEGORIES)
+    best_fixed = {c: min(category_rmse(bench_all.errors()[:, s], bench_all)[c]
+                         for s in range(bench_all.axes.shape[1])) for c in cats}
+    lines = [f"GVO ablation: unoriented RMSE (deg); held-out = {', '.join(VAL_SHAPES)} (training "
+             f"split, not trained on), bench = the 5000 evaluation points of the {len(bench_all.names)} "
+             f"benchmark clouds (mean of cloud RMSEs per category, then over categories); "
+             f"{args.steps} steps, seed {args.seed}.", "",
+             "| variant | held-out | bench | " + " | ".join(cats) + " |",
+             "|---|---|---|" + "---|" * len(cats)]
+    for label, v, b in rows:
+        lines.append(f"| {label} | {v:.2f} | {np.mean([b[c] for c in cats]):.2f} | "
+                     + " | ".join(f"{b[c]:.2f}" for c in cats) + " |")
+    lines.append(f"| best single scale per category (oracle) |  | {np.mean(list(best_fixed.values())):.2f} | "
+                 + " | ".join(f"{best_fixed[c]:.2f}" for c in cats) + " |")
+    text = "\n".join(lines)
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(text + "\n")
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
