@@ -20,7 +20,7 @@ import pytest
 import nglo_rt
 from nglo_rt import cli, cli_estimate, fileio
 
-N = 400
+N = 600  # above GVO's 512-point minimum: the CLI refines by default
 SEED, THREADS = 3, 1
 MODEL_CARD = Path(nglo_rt.__file__).resolve().parent / "models" / "gvo_card.json"
 
@@ -67,7 +67,7 @@ def fake(monkeypatch):
 @pytest.fixture(scope="module")
 def reference():
     """The API's normals for ``sphere()`` with the seed and threads the CLI tests pass."""
-    return nglo_rt.estimate(sphere(), refine=False, num_threads=THREADS, seed=SEED)
+    return nglo_rt.estimate(sphere(), num_threads=THREADS, seed=SEED)
 
 
 def run(*args) -> int:
@@ -139,7 +139,7 @@ def test_binary_ply_keeps_attributes_and_drops_faces(tmp_path, fake, capsys):
     cols.update(nx=np.zeros(N, np.float32), ny=np.zeros(N, np.float32), nz=np.ones(N, np.float32))
     write_ply(tmp_path / "in.ply", cols, faces=FACES)
     assert run(tmp_path / "in.ply", "-o", tmp_path / "out.ply", "--threads", 3, "--seed", 7) == 0
-    assert fake.made == [{"num_threads": 3, "seed": 7, "refine": False}]
+    assert fake.made == [{"num_threads": 3, "seed": 7, "refine": True}]  # refined by default
     err = capsys.readouterr().err
     assert "dropped PLY element 'face' (3 items)" in err
     assert "normals (nx ny nz) are replaced" in err
@@ -374,7 +374,7 @@ BAD_INPUTS = {
     "nan coordinate": ("in.xyz", b"".join(b"%d 1 %d\n" % (i, i * i) for i in range(30))
                        + b"1 nan 2\n", "1 point(s) have NaN or infinite coordinates"),
     "too few points": ("in.xyz", b"".join(b"%d 1 %d\n" % (i, i * i) for i in range(10)),
-                       "at least 16 points are needed, got 10"),
+                       "at least 512 points are needed, got 10"),
     "unknown input format": ("in.foo", b"1 2 3\n", "unknown point-cloud format '.foo'"),
     "garbage npy": ("in.npy", b"\x93NUMPY garbage", "unreadable or truncated .npy file"),
     "not npy": ("in.npy", b"1 2 3\n", "not a .npy file"),
@@ -417,7 +417,7 @@ def test_bad_input_is_one_line_and_leaves_no_output(tmp_path, capsys, case):
     (["in.xyz", "-o", "out.ply", "--threads", "0"], 1, "num_threads must be >= 1"),
     (["in.xyz", "-o", "out.ply", "--threads", "two"], 2, "invalid int value: 'two'"),
     (["in.xyz"], 2, "the following arguments are required: -o/--output"),
-    (["in.xyz", "-o", "out.ply", "--confidence"], 2, "add --refine"),
+    (["in.xyz", "-o", "out.ply", "--confidence", "--no-refine"], 2, "drop --no-refine"),
 ])
 def test_bad_arguments_are_one_line(tmp_path, capsys, monkeypatch, args, code, message):
     np.savetxt(tmp_path / "in.xyz", sphere())
@@ -462,7 +462,7 @@ def test_missing_model_suggests_running_without_refine(tmp_path, capsys, monkeyp
     np.savetxt(tmp_path / "in.xyz", sphere())
     assert run(tmp_path / "in.xyz", "-o", tmp_path / "out.ply", "--refine") == 1
     err = _one_error_line(capsys.readouterr().err)
-    assert "GVO model card not found" in err and "run without --refine" in err
+    assert "GVO model card not found" in err and "run with --no-refine" in err
     assert sorted(os.listdir(tmp_path)) == ["in.xyz"]
 
 
@@ -471,7 +471,7 @@ def test_too_few_points_for_refinement_names_the_option(tmp_path, capsys):
     np.savetxt(tmp_path / "in.xyz", sphere(100))
     assert run(tmp_path / "in.xyz", "-o", tmp_path / "out.ply", "--refine", "--threads", 1) == 1
     err = _one_error_line(capsys.readouterr().err)
-    assert "got 100 (without --refine it needs only 16)" in err
+    assert "got 100 (with --no-refine it needs only 16)" in err
     assert sorted(os.listdir(tmp_path)) == ["in.xyz"]
 
 
@@ -481,11 +481,11 @@ def test_progress_lines_and_quiet(tmp_path, fake, capsys, monkeypatch):
     stream = io.StringIO()
     progress = cli_estimate.Progress(stream, enabled=True)
     with progress.stage("reading a.ply") as details:
-        details.append("400 points")
+        details.append("600 points")
     with pytest.raises(RuntimeError), progress.stage("writing b.ply"):
         raise RuntimeError
     lines = stream.getvalue().splitlines()
-    assert lines[0].startswith("nglo-rt: reading a.ply ... 400 points, ")
+    assert lines[0].startswith("nglo-rt: reading a.ply ... 600 points, ")
     assert lines[0].endswith(" s")
     assert lines[1] == "nglo-rt: writing b.ply ... failed"
 

@@ -83,7 +83,7 @@ def test_refinement_is_not_worse_than_pca_on_a_noisy_sphere():
         cos = np.abs((a * truth).sum(1)).clip(0, 1)
         return np.degrees(np.sqrt(np.mean(np.arccos(cos) ** 2)))
 
-    refined = rmse(nglo_rt.estimate(pts, refine=True, num_threads=2))
+    refined = rmse(nglo_rt.estimate(pts, num_threads=2))  # refined by default
     pca = min(rmse(nglo_rt.pca_normals(pts, k=k)) for k in (16, 32, 64, 128))
     assert refined <= pca
 
@@ -92,7 +92,9 @@ def test_too_few_points_for_refinement_name_the_fallback():
     pts, _ = _sphere(100, 3)
     with pytest.raises(ValueError, match=r"at least 512 points.*refine=False"):
         nglo_rt.estimate(pts, refine=True)
-    assert nglo_rt.estimate(pts).shape == (100, 3)
+    with pytest.raises(ValueError, match=r"at least 512 points.*refine=False"):
+        nglo_rt.estimate(pts)  # refined by default
+    assert nglo_rt.estimate(pts, refine=False).shape == (100, 3)
 
 
 def test_estimator_serves_many_clouds_from_several_threads():

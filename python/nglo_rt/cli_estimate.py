@@ -45,11 +45,11 @@ def _parser() -> argparse.ArgumentParser:
                    help="threads to use (default: every CPU available)")
     p.add_argument("--seed", type=int, default=0, metavar="S",
                    help="random seed; the same seed, input and threads give the same normals")
-    p.add_argument("--refine", action=argparse.BooleanOptionalAction, default=False,
-                   help="add the GVO refinement (needs 256 points; in this release it is less "
-                        "accurate than NGL alone, see README; default: --no-refine)")
+    p.add_argument("--refine", action=argparse.BooleanOptionalAction, default=True,
+                   help="refine NGL's normals with GVO (needs 512 points; default). --no-refine: "
+                        "NGL alone, about twice as fast, less accurate (see README)")
     p.add_argument("--confidence", action="store_true",
-                   help="also write a per-point 'confidence' in [0, 1] (GVO's: needs --refine)")
+                   help="also write a per-point 'confidence' in [0, 1] (GVO's: not with --no-refine)")
     p.add_argument("--ascii", action="store_true", help="write ASCII rather than binary PLY")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress or notes on stderr")
     return p
@@ -93,14 +93,14 @@ def _estimate(args: argparse.Namespace, points: np.ndarray) -> tuple[np.ndarray,
     try:
         est = NormalEstimator(num_threads=args.threads, seed=args.seed, refine=args.refine)
     except FileNotFoundError as exc:  # the GVO model is not installed
-        raise fileio.CloudFileError(f"{exc} (run without --refine)") from None
+        raise fileio.CloudFileError(f"{exc} (run with --no-refine)") from None
     try:
         if args.confidence:
             normals, confidence = est.estimate(points, return_confidence=True)
             return normals, confidence
         return est.estimate(points), None
     except ValueError as exc:  # the library's messages name the argument, e.g. "points: ..."
-        message = str(exc).removeprefix("points: ").replace("refine=False needs only", "without --refine it needs only")
+        message = str(exc).removeprefix("points: ").replace("refine=False needs only", "with --no-refine it needs only")
         raise fileio.CloudFileError(f"{args.input}: {message}") from None
 
 
@@ -161,7 +161,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = parser.parse_args(argv)
         if args.confidence and not args.refine:  # the confidence is GVO's verdict on its normals
-            parser.error("--confidence needs the GVO refinement: add --refine")
+            parser.error("--confidence needs the GVO refinement: drop --no-refine")
     except _UsageError as exc:
         error(str(exc))
         return 2

@@ -33,7 +33,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                    help="Gaussian noise std as a fraction of the bounding-box diagonal (default 0.0012)")
     p.add_argument("--out", default="nglo_rt_demo", help="output prefix (default nglo_rt_demo)")
     p.add_argument("--threads", type=int, default=None)
-    p.add_argument("--refine", action="store_true", help="add the GVO refinement (see README)")
+    p.add_argument("--refine", action=argparse.BooleanOptionalAction, default=True,
+                   help="refine NGL's normals with GVO (default; see README)")
     args = p.parse_args(argv)
 
     rng = np.random.default_rng(0)

@@ -26,11 +26,11 @@ class NormalEstimator:
         Seeds the NGL fit and the candidate sampler. Same seed, input and thread count give the
         same result.
     refine : bool
-        ``True`` adds GVO (the model is loaded here). Off by default in this release: the shipped
-        model is measured less accurate than NGL alone (README, "GVO").
+        ``True`` (default) adds GVO (the model is loaded here); ``False`` returns NGL's normals
+        alone, about twice as fast and less accurate (README, "GVO").
     """
 
-    def __init__(self, *, num_threads: int | None = None, seed: int = 0, refine: bool = False):
+    def __init__(self, *, num_threads: int | None = None, seed: int = 0, refine: bool = True):
         self.num_threads = resolve_threads(num_threads)
         self.seed = as_count(seed, "seed", low=0, high=2**63 - 1)
         self.refine = bool(refine)
@@ -80,7 +80,7 @@ def _estimator(num_threads: int | None, seed: int, refine: bool) -> NormalEstima
 def estimate(
     points: Any,
     *,
-    refine: bool = False,
+    refine: bool = True,
     num_threads: int | None = None,
     seed: int = 0,
     return_confidence: bool = False,
@@ -90,13 +90,12 @@ def estimate(
     Parameters
     ----------
     points : array_like, shape (N, 3), any real dtype
-        The cloud (N >= 256 with ``refine``, else N >= 16). Handled in float64 and normalised
+        The cloud (N >= 512 with ``refine``, else N >= 16). Handled in float64 and normalised
         internally, so units and large coordinate offsets do not matter.
     refine : bool
-        ``False`` (default): the NGL normals. ``True``: refined by GVO on every point, keeping
-        NGL's orientation. Off by default in this release because the shipped GVO model is
-        measured less accurate than NGL alone (README, "GVO"); the option stays for studies and
-        for the confidence.
+        ``True`` (default): NGL's normals refined by GVO on every point (each point's plane fit
+        scale chosen by the network), keeping NGL's orientation. ``False``: NGL's normals alone,
+        about twice as fast, less accurate (README, "GVO").
     num_threads : int, optional
         Threads for the C++ core and onnxruntime; ``None`` uses every CPU available.
     seed : int
