@@ -39,8 +39,6 @@ add_library(nglo_rt SHARED
   src/mlp.cpp
   src/ngl.cpp
   src/ray_parity.cpp
-  src/patch.cpp
-  src/select.cpp
   src/scales.cpp
   src/gvo.cpp
   src/ort_runtime.cpp

@@ -14,10 +14,8 @@
 #include "nglo_rt/knn.hpp"
 #include "nglo_rt/nglo_rt.h"
 #include "nglo_rt/ngl.hpp"
-#include "nglo_rt/patch.hpp"
 #include "nglo_rt/pca.hpp"
 #include "nglo_rt/scales.hpp"
-#include "nglo_rt/select.hpp"
 
 namespace py = pybind11;
 
@@ -113,63 +111,6 @@ PYBIND11_MODULE(_core, m) {
         return normals;
       },
       py::arg("index"), py::arg("k"), py::arg("num_threads"));
-
-  py::class_<nglo::PatchBuilder>(m, "PatchBuilder")
-      .def(py::init([](const nglo::KnnIndex& cloud, std::vector<std::size_t> counts,
-                       std::vector<std::size_t> factors) {
-             py::gil_scoped_release release;
-             return std::make_unique<nglo::PatchBuilder>(cloud, counts, factors);
-           }),
-           py::arg("cloud"), py::arg("counts"), py::arg("factors"), py::keep_alive<1, 2>())
-      .def_property_readonly("m", &nglo::PatchBuilder::size)
-      .def(
-          "build",
-          [](const nglo::PatchBuilder& self,
-             py::array_t<std::int64_t, py::array::c_style | py::array::forcecast> rows,
-             py::object sides, int num_threads) {
-            if (rows.ndim() != 1) throw std::invalid_argument("rows must be one-dimensional");
-            Floats sd;
-            const float* sp = nullptr;
-            if (!sides.is_none()) {
-              sd = sides.cast<Floats>();
-              if (rows3(sd, "sides") != self.cloud_size())
-                throw std::invalid_argument("sides must have one row per cloud point");
-              sp = sd.data();
-            }
-            const auto c = rows.shape(0);
-            const auto mm = static_cast<py::ssize_t>(self.size());
-            py::array_t<float> patches({c, mm, py::ssize_t{3}});
-            py::array_t<float> features({c, mm, static_cast<py::ssize_t>(nglo::kPatchFeatures)});
-            py::array_t<float> frames({c, py::ssize_t{3}, py::ssize_t{3}});
-            const std::int64_t* rp = rows.data();
-            float* pp = patches.mutable_data();
-            float* fp = features.mutable_data();
-            float* rp2 = frames.mutable_data();
-            {
-              py::gil_scoped_release release;
-              self.build(rp, static_cast<std::size_t>(c), sp, num_threads, pp, fp, rp2);
-            }
-            return py::make_tuple(patches, features, frames);
-          },
-          py::arg("rows"), py::arg("sides"), py::arg("num_threads"));
-
-  m.def(
-      "cap_candidates",
-      [](const Floats& directions, std::size_t K, double spread, std::uint64_t seed,
-         int num_threads) {
-        const std::size_t count = rows3(directions, "directions");
-        py::array_t<float> out({static_cast<py::ssize_t>(count), static_cast<py::ssize_t>(K),
-                                py::ssize_t{3}});
-        const float* dp = directions.data();
-        float* op = out.mutable_data();
-        {
-          py::gil_scoped_release release;
-          nglo::cap_candidates(dp, count, K, spread, seed, num_threads, op);
-        }
-        return out;
-      },
-      py::arg("directions"), py::arg("K"), py::arg("spread"), py::arg("seed"),
-      py::arg("num_threads"));
 
   {
     const nglo::GvoOptions g;  // runtime settings, single-sourced in C++
@@ -279,37 +220,6 @@ PYBIND11_MODULE(_core, m) {
             return py::make_tuple(angles, weights);
           },
           py::arg("features"));
-
-  m.def(
-      "weighted_plane_normals",
-      [](const Floats& patches, const Floats& weights, double power) {
-        if (patches.ndim() != 3 || patches.shape(2) != 3 || weights.ndim() != 2 ||
-            weights.shape(0) != patches.shape(0) || weights.shape(1) != patches.shape(1))
-          throw std::invalid_argument("patches must be (P, m, 3) and weights (P, m)");
-        const auto c = patches.shape(0);
-        py::array_t<float> out({c, py::ssize_t{3}});
-        nglo::weighted_plane_normals(patches.data(), weights.data(), static_cast<std::size_t>(c),
-                                     static_cast<std::size_t>(patches.shape(1)), power,
-                                     out.mutable_data());
-        return out;
-      },
-      py::arg("patches"), py::arg("weights"), py::arg("power"));
-  m.def(
-      "solve_from_angles",
-      [](const Floats& candidates, const Floats& angles, bool argmin) {
-        if (candidates.ndim() != 3 || candidates.shape(2) != 3 || angles.ndim() != 2 ||
-            angles.shape(0) != candidates.shape(0) || angles.shape(1) != candidates.shape(1))
-          throw std::invalid_argument("candidates must be (P, K, 3) and angles (P, K)");
-        const auto c = candidates.shape(0);
-        const auto K = static_cast<std::size_t>(candidates.shape(1));
-        py::array_t<float> out({c, py::ssize_t{3}});
-        if (argmin)
-          nglo::argmin_candidate(candidates.data(), angles.data(), std::size_t(c), K, out.mutable_data());
-        else
-          nglo::solve_from_angles(candidates.data(), angles.data(), std::size_t(c), K, out.mutable_data());
-        return out;
-      },
-      py::arg("candidates"), py::arg("angles"), py::arg("argmin"));
 
   {
     const nglo::NglOptions d;  // the defaults live in C++ only; Python reads them from here

@@ -20,14 +20,6 @@ class KnnIndex:
 
 def pca_normals(index: KnnIndex, k: int, num_threads: int) -> npt.NDArray[np.float32]: ...
 
-class PatchBuilder:
-    def __init__(self, cloud: KnnIndex, counts: list[int], factors: list[int]) -> None: ...
-    @property
-    def m(self) -> int: ...
-    def build(
-        self, rows: npt.ArrayLike, sides: npt.NDArray[np.float32] | None, num_threads: int
-    ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32], npt.NDArray[np.float32]]: ...
-
 GVO_DEFAULTS: dict[str, Any]
 
 def scale_fits(
@@ -49,15 +41,6 @@ class GvoRefiner:
         self, features: npt.NDArray[np.float32]
     ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]: ...
 
-def weighted_plane_normals(
-    patches: npt.NDArray[np.float32], weights: npt.NDArray[np.float32], power: float
-) -> npt.NDArray[np.float32]: ...
-def solve_from_angles(
-    candidates: npt.NDArray[np.float32], angles: npt.NDArray[np.float32], argmin: bool
-) -> npt.NDArray[np.float32]: ...
-def cap_candidates(
-    directions: npt.NDArray[np.float32], K: int, spread: float, seed: int, num_threads: int
-) -> npt.NDArray[np.float32]: ...
 def ngl_normals(
     points: npt.NDArray[np.float64],
     *,
