@@ -4,7 +4,7 @@ no NGL fit: the candidates are the same plane fits the runtime computes).
 
     python -m export.gvo_ablation --out bench_out/gvo_ablation.md
 
-Rows: NGL's own multi-scale rule (no network), the best single scale per category (an oracle
+Rows: NGL's own normal (its multi-scale PCA rule, no network), the best single scale per category (an oracle
 no single setting reaches), the shipped design, and one change each: argmin of the predicted
 angles instead of the blend, fewer scales (largest 256 or 128 neighbours), no agreement
 features between candidates, no context (each candidate judged alone), the angle loss alone.
@@ -24,7 +24,8 @@ from nglo_rt.bench import datasets
 
 from .gvo_data import ScaleSet, cached_scale_set
 from .gvo_model import GvoNet, GvoShape
-from .gvo_train import VAL_SHAPES, fit, heuristic_choice
+from .gvo_data import FIELDS, add_examples
+from .gvo_train import VAL_SHAPES, fit
 
 # (label, scales kept, agreement features, context, loss weights, selection)
 VARIANTS = (
@@ -43,23 +44,20 @@ def keep(ss: ScaleSet, scales: int, agreement: bool) -> ScaleSet:
     first scales - 1 of its block, which lists the other scales in order) or dropped."""
     f = ss.features[:, :scales, :5 + (scales - 1 if agreement else 0)]
     return ScaleSet(np.ascontiguousarray(ss.axes[:, :scales]), np.ascontiguousarray(f), ss.normals,
-                    ss.cloud, ss.names)
+                    ss.ngl_axes, ss.cloud, ss.names)
 
 
 def bench_set(threads: int) -> ScaleSet:
     """The candidates at the 5000 evaluation points of every benchmark cloud."""
-    out = {k: [] for k in ("axes", "features", "normals", "cloud")}
+    out = {k: [] for k in FIELDS}
     names = []
     for shape in datasets.list_shapes():
         for category in datasets.CATEGORIES:
             cloud = datasets.load_cloud(shape, category)
-            axes, feats = _core.scale_fits(_core.KnnIndex(cloud.points), cloud.eval_idx, threads)
-            out["axes"].append(axes)
-            out["features"].append(feats)
-            out["normals"].append(cloud.normals[cloud.eval_idx].astype(np.float32))
-            out["cloud"].append(np.full(len(axes), len(names), np.int32))
+            add_examples(out, _core.KnnIndex(cloud.points), cloud.eval_idx, cloud.normals, threads)
+            out["cloud"].append(np.full(len(cloud.eval_idx), len(names), np.int32))
             names.append(f"{shape}/{category}/100000")
-    return ScaleSet(*(np.concatenate(out[k]) for k in ("axes", "features", "normals", "cloud")), names)
+    return ScaleSet(*(np.concatenate(out[k]) for k in FIELDS), names)
 
 
 def category_rmse(err: np.ndarray, ss: ScaleSet) -> dict:
@@ -109,8 +107,7 @@ def main(argv=None) -> int:
         rows.append((label, float(np.mean(list(v.values()))), b))
         print(label, rows[-1][1], np.mean(list(b.values())), flush=True)
 
-    pick = lambda ss: ss.errors()[np.arange(len(ss)), heuristic_choice(ss.features)]
-    add("NGL's multi-scale rule (no network)", pick(val_all), pick(bench_all))
+    add("NGL's own normal (multi-scale PCA, no network)", val_all.ngl_errors(), bench_all.ngl_errors())
     for label, scales, agreement, context, weights, selection in VARIANTS:
         train, val, bench = (keep(s, scales, agreement) for s in (train_all, val_all, bench_all))
         shape = GvoShape(scales=GvoShape.scales[:scales], features=train.features.shape[-1],

@@ -15,12 +15,15 @@ import numpy as np
 from nglo_rt import _core
 from nglo_rt.bench import datasets
 
+FEATURES_VERSION = "biweight-fits-1"  # part of the cache key: bump when scale_fits changes
+
 
 @dataclasses.dataclass
 class ScaleSet:
     axes: np.ndarray  # (P, S, 3) float32 unit candidate normals, cloud frame
     features: np.ndarray  # (P, S, F) float32, what the network reads
     normals: np.ndarray  # (P, 3) float32 true unit normals
+    ngl_axes: np.ndarray  # (P, 3) float32 NGL's unoriented normal (multi-scale PCA, 16..128)
     cloud: np.ndarray  # (P,) int32 cloud number (into names)
     names: list[str]  # shape/category/size
 
@@ -28,12 +31,17 @@ class ScaleSet:
         return len(self.axes)
 
     def subset(self, mask: np.ndarray) -> "ScaleSet":
-        return ScaleSet(self.axes[mask], self.features[mask], self.normals[mask], self.cloud[mask],
-                        self.names)
+        return ScaleSet(self.axes[mask], self.features[mask], self.normals[mask],
+                        self.ngl_axes[mask], self.cloud[mask], self.names)
 
     def errors(self) -> np.ndarray:
         """(P, S) unoriented angle (radians) of each candidate to the true normal."""
         cos = np.abs(np.einsum("psi,pi->ps", self.axes, self.normals))
+        return np.arccos(np.clip(cos, 0.0, 1.0)).astype(np.float32)
+
+    def ngl_errors(self) -> np.ndarray:
+        """(P,) unoriented angle (radians) of NGL's own normal to the true one."""
+        cos = np.abs(np.einsum("pi,pi->p", self.ngl_axes, self.normals))
         return np.arccos(np.clip(cos, 0.0, 1.0)).astype(np.float32)
 
     def category(self) -> np.ndarray:
@@ -47,7 +55,7 @@ def build_scale_set(*, per_cloud: int, sizes: tuple[int, ...] = (100_000, 20_000
     proportionally fewer from smaller clouds."""
     shapes = shapes or datasets.list_shapes(mesh_dir=mesh_dir, split="train")
     rng = np.random.default_rng(seed)
-    out = {k: [] for k in ("axes", "features", "normals", "cloud")}
+    out = {k: [] for k in FIELDS}
     names: list[str] = []
     for shape in shapes:
         for category in datasets.CATEGORIES:
@@ -57,27 +65,36 @@ def build_scale_set(*, per_cloud: int, sizes: tuple[int, ...] = (100_000, 20_000
                 take = min(cloud.n_points, max(1, per_cloud * size // sizes[0]))
                 rows = np.sort(rng.choice(cloud.n_points, size=take, replace=False)).astype(np.int64)
                 index = _core.KnnIndex(np.ascontiguousarray(cloud.points, dtype=np.float64))
-                axes, features = _core.scale_fits(index, rows, threads)
-                out["axes"].append(axes)
-                out["features"].append(features)
-                out["normals"].append(cloud.normals[rows].astype(np.float32))
+                add_examples(out, index, rows, cloud.normals, threads)
                 out["cloud"].append(np.full(take, len(names), np.int32))
                 names.append(f"{shape}/{category}/{size}")
         log(f"  examples: {shape} done ({len(names)} clouds)")
-    return ScaleSet(*(np.concatenate(out[k]) for k in ("axes", "features", "normals", "cloud")), names)
+    return ScaleSet(*(np.concatenate(out[k]) for k in FIELDS), names)
+
+
+FIELDS = ("axes", "features", "normals", "ngl_axes", "cloud")
+NGL_SCALES = [16, 32, 64, 128]  # NGL's multi-scale PCA (cpp/src/ngl.cpp)
+
+
+def add_examples(out: dict, index, rows: np.ndarray, normals: np.ndarray, threads: int) -> None:
+    """Appends the candidates, features, true normals and NGL's axis of ``rows`` to ``out``."""
+    axes, features = _core.scale_fits(index, rows, threads)
+    out["axes"].append(axes)
+    out["features"].append(features)
+    out["normals"].append(normals[rows].astype(np.float32))
+    out["ngl_axes"].append(_core.multiscale_pca_normals(index, NGL_SCALES, threads)[rows])
 
 
 def cached_scale_set(path: Path, **kw) -> ScaleSet:
-    """``build_scale_set`` through an .npz cache keyed by the arguments."""
-    key = repr(sorted((k, v) for k, v in kw.items() if k != "log"))
+    """``build_scale_set`` through an .npz cache keyed by the arguments and FEATURES_VERSION."""
+    key = repr(sorted((k, v) for k, v in kw.items() if k != "log")) + FEATURES_VERSION
     if path.exists():
         z = np.load(path, allow_pickle=False)
         if str(z["key"]) == key:
-            return ScaleSet(z["axes"], z["features"], z["normals"], z["cloud"], list(z["names"]))
+            return ScaleSet(*(z[k] for k in FIELDS), list(z["names"]))
     ss = build_scale_set(**kw)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp.npz")
-    np.savez(tmp, axes=ss.axes, features=ss.features, normals=ss.normals, cloud=ss.cloud,
-             names=np.array(ss.names), key=np.array(key))
+    np.savez(tmp, **{k: getattr(ss, k) for k in FIELDS}, names=np.array(ss.names), key=np.array(key))
     tmp.replace(path)
     return ss

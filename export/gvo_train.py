@@ -33,7 +33,6 @@ from .gvo_data import ScaleSet, cached_scale_set
 from .gvo_model import GvoNet, GvoShape, blend
 
 VAL_SHAPES = ("camel_b", "wingnut", "human_man")  # held out from training, used for validation
-HEURISTIC_SCALES = 4  # NGL's own axis: the rule of cpp/src/pca.cpp over the first 4 scales
 
 
 def unoriented_angle(v: torch.Tensor, n: torch.Tensor) -> torch.Tensor:
@@ -47,18 +46,10 @@ def rmse_deg(err_rad: np.ndarray) -> float:
     return float(np.degrees(np.sqrt(np.mean(np.square(err_rad)))))
 
 
-def heuristic_choice(features: np.ndarray) -> np.ndarray:
-    """The scale NGL's multi-scale PCA picks (cpp/src/pca.cpp): least surface variation
-    l0 / (l0 + l1 + l2), each halving of the scale needing to be twice as flat."""
-    lam = np.exp(2.0 * features[:, :HEURISTIC_SCALES, :3].astype(np.float64))
-    variation = lam[..., 0] / lam.sum(-1) * 2.0 ** np.arange(HEURISTIC_SCALES - 1, -1, -1)
-    return variation.argmin(1)
-
-
 @torch.no_grad()
 def validate(net: GvoNet, val: ScaleSet, limit: int | None = 20000) -> dict:
     """Unoriented RMSE (deg) on held-out points per category: the runtime's blend, the argmin of
-    the predicted angles, NGL's multi-scale rule, each fixed scale and the per-point oracle."""
+    the predicted angles, NGL's own normal, each fixed scale and the per-point oracle."""
     net.eval()
     idx = np.arange(len(val)) if limit is None else np.linspace(0, len(val) - 1, min(limit, len(val))).astype(int)
     axes, feats, truth = val.axes[idx], val.features[idx], val.normals[idx]
@@ -68,17 +59,18 @@ def validate(net: GvoNet, val: ScaleSet, limit: int | None = 20000) -> dict:
     e_blend = np.arccos(np.clip(np.abs((blended * truth).sum(1)), 0, 1))
     rows = np.arange(len(idx))
     e_argmin = err[rows, angles.numpy().argmin(1)]
-    e_heur = err[rows, heuristic_choice(feats)]
-    cats = val.subset(idx).category()
+    sub = val.subset(idx)
+    e_ngl = sub.ngl_errors()
+    cats = sub.category()
     out, per = {}, {}
     for c in datasets.CATEGORIES:
         m = cats == c
         if not m.any():
             continue
         per[c] = {"blend": rmse_deg(e_blend[m]), "argmin": rmse_deg(e_argmin[m]),
-                  "ngl_rule": rmse_deg(e_heur[m]), "oracle": rmse_deg(err[m].min(1)),
+                  "ngl": rmse_deg(e_ngl[m]), "oracle": rmse_deg(err[m].min(1)),
                   "fixed": [round(rmse_deg(err[m, s]), 3) for s in range(err.shape[1])]}
-    for key in ("blend", "argmin", "ngl_rule", "oracle"):
+    for key in ("blend", "argmin", "ngl", "oracle"):
         out[f"val_rmse_{key}"] = float(np.mean([p[key] for p in per.values()]))
     out["val_angle_mae_deg"] = float(np.degrees(np.abs(angles.numpy() - err).mean()))
     out["per_category"] = per

@@ -17,17 +17,18 @@ def _cloud(n=3000, seed=0):
 
 
 def _brute_force(points, i):
-    """Axes and the first five features of point i from a full sort (numpy)."""
+    """Axes and the first five features of point i from a full sort and weighted PCA (numpy)."""
     d = np.linalg.norm(points - points[i], axis=1)
     order = np.lexsort((np.arange(len(points)), d))
     order = np.concatenate([[i], order[order != i]])
     axes, feats = [], []
     for k in SCALES:
         x = points[order[:k]] - points[i]
-        mean = x.mean(0)
-        w, v = np.linalg.eigh(np.cov(x.T, bias=True))
-        n = v[:, 0]
         r = np.linalg.norm(x[-1])
+        weight = (1 - (np.linalg.norm(x, axis=1) / r) ** 2) ** 2  # the fits' taper
+        mean = weight @ x / weight.sum()
+        w, v = np.linalg.eigh(np.cov(x.T, aweights=weight, bias=True))
+        n = v[:, 0]
         if len(axes) == 0:
             r0 = r
         axes.append(n)
@@ -35,7 +36,7 @@ def _brute_force(points, i):
     return np.array(axes), np.array(feats)
 
 
-def test_fits_agree_with_brute_force_pca():
+def test_fits_agree_with_brute_force_weighted_pca():
     pts = _cloud()
     rows = np.array([0, 17, 999, 2500])
     axes, features = _core.scale_fits(_core.KnnIndex(pts), rows, 2)

@@ -11,39 +11,43 @@ namespace nglo {
 
 namespace {
 
-// Fits of one neighbour row (self first, ascending distance) at every scale, from prefix sums of
-// x and x x^T relative to the point (well conditioned however far the cloud is from the origin).
+// Fits of one neighbour row (self first, ascending distance) at every scale: covariances of the
+// scale's k nearest points under the weights (1 - (d / r)^2)^2 (d: distance from the point, r: to
+// the k-th neighbour), which fade the ball's rim in and measured better than hard balls on
+// held-out meshes. Coordinates are relative to the point (well conditioned far from the origin).
 void fit_row(const double* xyz, std::size_t i, const std::int64_t* nb, const float* dist,
              float* axes, float* features) {
   const double* o = xyz + 3 * i;
-  double s1[3] = {0, 0, 0}, s2[3][3] = {{0, 0, 0}, {0, 0, 0}, {0, 0, 0}};
   double r0 = 0;
-  std::size_t j = 0;
   for (std::size_t s = 0; s < kScaleCount; ++s) {
     const std::size_t k = kScales[s];
-    for (; j < k; ++j) {
-      double u[3];
-      for (int d = 0; d < 3; ++d) u[d] = xyz[3 * nb[j] + d] - o[d];
-      for (int r = 0; r < 3; ++r) {
-        s1[r] += u[r];
-        for (int c = r; c < 3; ++c) s2[r][c] += u[r] * u[c];
-      }
-    }
-    const double kk = static_cast<double>(k);
-    const double mean[3] = {s1[0] / kk, s1[1] / kk, s1[2] / kk};
-    double c[3][3];
-    for (int r = 0; r < 3; ++r)
-      for (int q = r; q < 3; ++q) c[r][q] = c[q][r] = s2[r][q] / kk - mean[r] * mean[q];
-    double values[3], vectors[3][3];
-    float* a = axes + 3 * s;
-    float* f = features + kScaleFeatures * s;
     const double radius = std::max(double(dist[k - 1]), 1e-300);
     if (s == 0) r0 = radius;
-    if (c[0][0] + c[1][1] + c[2][2] <= 0.0) {  // all neighbours coincide: no plane
+    double w0 = 0, s1[3] = {0, 0, 0}, s2[3][3] = {{0, 0, 0}, {0, 0, 0}, {0, 0, 0}};
+    for (std::size_t j = 0; j < k; ++j) {
+      const double q = double(dist[j]) / radius;
+      const double w = (1.0 - q * q) * (1.0 - q * q);
+      double u[3];
+      for (int d = 0; d < 3; ++d) u[d] = xyz[3 * nb[j] + d] - o[d];
+      w0 += w;
+      for (int r = 0; r < 3; ++r) {
+        s1[r] += w * u[r];
+        for (int c = r; c < 3; ++c) s2[r][c] += w * u[r] * u[c];
+      }
+    }
+    float* a = axes + 3 * s;
+    float* f = features + kScaleFeatures * s;
+    double c[3][3], mean[3] = {0, 0, 0};
+    if (w0 > 0)
+      for (int d = 0; d < 3; ++d) mean[d] = s1[d] / w0;
+    for (int r = 0; r < 3; ++r)
+      for (int q = r; q < 3; ++q) c[r][q] = c[q][r] = w0 > 0 ? s2[r][q] / w0 - mean[r] * mean[q] : 0.0;
+    if (!(c[0][0] + c[1][1] + c[2][2] > 0.0)) {  // all neighbours coincide: no plane
       a[0] = 0.0f, a[1] = 0.0f, a[2] = 1.0f;
       std::fill(f, f + 5, 0.0f);
       continue;
     }
+    double values[3], vectors[3][3];
     detail::symmetric_eigen3(c, values, vectors);
     const double* n = vectors[0];
     int big = 0;

@@ -122,6 +122,19 @@ PYBIND11_MODULE(_core, m) {
   }
 
   m.def(
+      "multiscale_pca_normals",
+      [](const nglo::KnnIndex& index, std::vector<std::size_t> ks, int num_threads) {
+        nglo::check_scales(ks.data(), ks.size(), index.size());
+        py::array_t<float> normals({static_cast<py::ssize_t>(index.size()), py::ssize_t{3}});
+        float* out = normals.mutable_data();
+        {
+          py::gil_scoped_release release;
+          nglo::multiscale_pca_normals(index, ks.data(), ks.size(), num_threads, out);
+        }
+        return normals;
+      },
+      py::arg("index"), py::arg("ks"), py::arg("num_threads"));
+  m.def(
       "scale_fits",
       [](const nglo::KnnIndex& index, py::object rows, int num_threads) {
         py::array_t<std::int64_t, py::array::c_style | py::array::forcecast> r;

@@ -22,6 +22,8 @@ def pca_normals(index: KnnIndex, k: int, num_threads: int) -> npt.NDArray[np.flo
 
 GVO_DEFAULTS: dict[str, Any]
 
+def multiscale_pca_normals(index: KnnIndex, ks: list[int], num_threads: int) -> npt.NDArray[np.float32]: ...
+
 def scale_fits(
     index: KnnIndex, rows: npt.ArrayLike | None, num_threads: int
 ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]: ...

@@ -14,8 +14,10 @@ namespace nglo {
 // The neighbourhood sizes: the k nearest points (the point itself included) for each candidate.
 constexpr std::size_t kScaleCount = 6;
 constexpr std::size_t kScales[kScaleCount] = {16, 32, 64, 128, 256, 512};
-// Per candidate s: log(sqrt(l0) / r_s), log(sqrt(l1) / r_s), log(sqrt(l2) / r_s) (covariance
-// eigenvalues, ascending, about the neighbours' mean), log(r_s / r_0), |mean . a_s| / r_s (how far
+// Each candidate is the least-variance axis of the scale's k nearest points weighted by
+// (1 - (d / r_s)^2)^2 (d: distance from the point). Per candidate s: log(sqrt(l0) / r_s),
+// log(sqrt(l1) / r_s), log(sqrt(l2) / r_s) (weighted covariance eigenvalues, ascending, about the
+// weighted mean), log(r_s / r_0), |mean . a_s| / r_s (how far
 // the point lies off its plane), then log(1 - |a_s . a_t|) for the other candidates t in scale
 // order. r_s = distance to the k-th neighbour. All invariant to rotation, translation and scale.
 constexpr std::size_t kScaleFeatures = 5 + kScaleCount - 1;

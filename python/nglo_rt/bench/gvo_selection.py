@@ -1,7 +1,7 @@
-"""GVO's selection compared on the same candidates: NGL's own multi-scale rule (no network), the
-argmin of the network's predicted angles, and its blend (the runtime's), with each stage's cost.
+"""GVO's selection compared: NGL's own normal (its multi-scale PCA rule, no network), the argmin
+of the network's predicted angles, and its blend (the runtime's), with each stage's cost.
 
-The candidates are every point's plane fits at 16 ... 512 neighbours (``_core.scale_fits``);
+GVO's candidates are every point's weighted plane fits at 16 ... 512 neighbours (``_core.scale_fits``);
 metrics are on the 5000 evaluation points of each cloud, NGL's normals giving the side. Times
 are per 100k points, for the whole cloud (the runtime refines every point).
 """
@@ -20,20 +20,9 @@ from .metrics import angular_errors, rmse
 
 SHAPES = ("fertility", "fox", "box_union", "star_prism")
 CATEGORIES = ("no_noise", "noise_med", "density_gradient")
-HEURISTIC_SCALES = 4  # NGL's rule (cpp/src/pca.cpp) runs over the first 4 scales
-
-
-def ngl_rule(features: np.ndarray) -> np.ndarray:
-    """Index of the scale NGL's multi-scale PCA picks: least surface variation, each halving of
-    the scale needing to be twice as flat (the rule of cpp/src/pca.cpp)."""
-    lam = np.exp(2.0 * features[:, :HEURISTIC_SCALES, :3].astype(np.float64))
-    variation = lam[..., 0] / lam.sum(-1) * 2.0 ** np.arange(HEURISTIC_SCALES - 1, -1, -1)
-    return variation.argmin(1)
-
-
 def run(*, n_points: int = 100_000, threads: int = 2) -> str:
     refiner = GvoRefiner(num_threads=threads)
-    labels = ("NGL normal (its rule over 4 scales, no network)", "GVO, argmin of predicted angles",
+    labels = ("NGL normal (multi-scale PCA rule, no network)", "GVO, argmin of predicted angles",
               "GVO, blend (runtime)")
     per = {k: ([], []) for k in labels}
     t_fit, t_net, t_blend = [], [], []
@@ -55,7 +44,7 @@ def run(*, n_points: int = 100_000, threads: int = 2) -> str:
             t_blend.append((t3 - t2) * scale)
             rows = cloud.eval_idx
             r = np.arange(len(rows))
-            picks = {labels[0]: axes[rows][r, ngl_rule(features[rows])],
+            picks = {labels[0]: coarse[rows],
                      labels[1]: axes[rows][r, angles[rows].argmin(1)],
                      labels[2]: blended[rows]}
             truth = cloud.normals[rows]
