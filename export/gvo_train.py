@@ -52,14 +52,14 @@ def validate(net: GvoNet, val: ScaleSet, limit: int | None = 20000) -> dict:
     the predicted angles, NGL's own normal, each fixed scale and the per-point oracle."""
     net.eval()
     idx = np.arange(len(val)) if limit is None else np.linspace(0, len(val) - 1, min(limit, len(val))).astype(int)
-    axes, feats, truth = val.axes[idx], val.features[idx], val.normals[idx]
-    err = val.subset(idx).errors()
+    sub = val.subset(idx)
+    axes, feats, truth = sub.axes, sub.features, sub.normals
+    err = sub.errors()
     angles, weights = net(torch.from_numpy(feats))
     blended = _core.blend_axes(axes, weights.numpy(), None)
     e_blend = np.arccos(np.clip(np.abs((blended * truth).sum(1)), 0, 1))
     rows = np.arange(len(idx))
     e_argmin = err[rows, angles.numpy().argmin(1)]
-    sub = val.subset(idx)
     e_ngl = sub.ngl_errors()
     cats = sub.category()
     out, per = {}, {}

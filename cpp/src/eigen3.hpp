@@ -49,4 +49,24 @@ inline void symmetric_eigen3(double a[3][3], double values[3], double vectors[3]
   }
 }
 
+// Unit least-variance axis of a covariance c (overwritten) into out, turned so that its largest
+// component is positive (the sign rule of every PCA normal here), and the eigenvalues, ascending.
+// A zero covariance (all points coincide) has no plane: out = (0, 0, 1), returns false.
+inline bool least_variance_axis(double c[3][3], double values[3], float* out) {
+  if (!(c[0][0] + c[1][1] + c[2][2] > 0.0)) {
+    out[0] = 0.0f, out[1] = 0.0f, out[2] = 1.0f;
+    return false;
+  }
+  double vectors[3][3];
+  symmetric_eigen3(c, values, vectors);
+  const double* n = vectors[0];
+  int big = 0;
+  for (int d = 1; d < 3; ++d)
+    if (std::fabs(n[d]) > std::fabs(n[big])) big = d;
+  const double sign = n[big] < 0 ? -1.0 : 1.0;
+  const double len = std::sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2]);
+  for (int d = 0; d < 3; ++d) out[d] = static_cast<float>(sign * n[d] / len);
+  return true;
+}
+
 }  // namespace nglo::detail

@@ -13,19 +13,8 @@ namespace {
 // Unit least-variance axis of a covariance (sum of outer products about the mean), with the
 // sign rule; returns the surface variation l0 / (l0 + l1 + l2) (2 for a degenerate one).
 double axis_of(double c[3][3], float* out) {
-  if (c[0][0] + c[1][1] + c[2][2] <= 0.0) {  // all neighbours coincide: no plane
-    out[0] = 0.0f, out[1] = 0.0f, out[2] = 1.0f;
-    return 2.0;
-  }
-  double values[3], vectors[3][3];
-  detail::symmetric_eigen3(c, values, vectors);
-  const double* n = vectors[0];
-  int big = 0;
-  for (int d = 1; d < 3; ++d)
-    if (std::fabs(n[d]) > std::fabs(n[big])) big = d;
-  const double sign = n[big] < 0 ? -1.0 : 1.0;
-  const double len = std::sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2]);
-  for (int d = 0; d < 3; ++d) out[d] = static_cast<float>(sign * n[d] / len);
+  double values[3];
+  if (!detail::least_variance_axis(c, values, out)) return 2.0;
   return std::max(0.0, values[0]) / (values[0] + values[1] + values[2]);
 }
 

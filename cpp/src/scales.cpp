@@ -42,19 +42,11 @@ void fit_row(const double* xyz, std::size_t i, const std::int64_t* nb, const flo
       for (int d = 0; d < 3; ++d) mean[d] = s1[d] / w0;
     for (int r = 0; r < 3; ++r)
       for (int q = r; q < 3; ++q) c[r][q] = c[q][r] = w0 > 0 ? s2[r][q] / w0 - mean[r] * mean[q] : 0.0;
-    if (!(c[0][0] + c[1][1] + c[2][2] > 0.0)) {  // all neighbours coincide: no plane
-      a[0] = 0.0f, a[1] = 0.0f, a[2] = 1.0f;
+    double values[3];
+    if (!detail::least_variance_axis(c, values, a)) {  // all neighbours coincide: no plane
       std::fill(f, f + 5, 0.0f);
       continue;
     }
-    double values[3], vectors[3][3];
-    detail::symmetric_eigen3(c, values, vectors);
-    const double* n = vectors[0];
-    int big = 0;
-    for (int d = 1; d < 3; ++d)
-      if (std::fabs(n[d]) > std::fabs(n[big])) big = d;
-    const double len = std::sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2]) * (n[big] < 0 ? -1.0 : 1.0);
-    for (int d = 0; d < 3; ++d) a[d] = static_cast<float>(n[d] / len);
     const double floor = 1e-14 * radius * radius;  // keeps the logs finite on exact planes
     for (int e = 0; e < 3; ++e)
       f[e] = static_cast<float>(0.5 * std::log(std::max(values[e], floor) / (radius * radius)));
