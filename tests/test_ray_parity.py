@@ -33,6 +33,20 @@ def test_inside_out_patch_is_turned_round(make):
     assert ((fixed * gt).sum(1) > 0).mean() > 0.995
 
 
+def test_thin_plate_with_both_sides_facing_one_way():
+    # NGL's failure on a thin part: its field does not resolve the part, so both sides get the
+    # same normal, joined round the rim into one patch. The plate (0.02 thick, ~1.5 point
+    # spacings) is one occupied run in the grid; the points near each ray still show two walls.
+    rng = np.random.default_rng(11)
+    pts, gt = _box(60000, rng, half=(1.0, 0.6, 0.01))
+    wrong = gt.copy()
+    bottom = gt[:, 2] < -0.5
+    wrong[bottom] *= -1
+    fixed, turned = _turn(pts, wrong)
+    assert ((fixed * gt).sum(1) > 0)[bottom].mean() > 0.95
+    assert ((fixed * gt).sum(1) > 0)[~bottom].mean() > 0.995
+
+
 def test_correct_and_fully_inverted_clouds():
     rng = np.random.default_rng(4)
     pts, gt = _torus(30000, rng)

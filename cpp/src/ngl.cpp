@@ -132,36 +132,42 @@ double outward_vote(const float* x, const float* normals, std::size_t n) {
   return agree / total;
 }
 
-constexpr int kPatchNeighbours = 8;  // neighbours that link points into patches (ray parity)
+constexpr int kParityNeighbours = 16;  // neighbours the ray-parity check votes with
+constexpr int kSpacingNeighbour = 8;   // the spacing is the distance to this neighbour
 constexpr std::size_t kNoiseNeighbours = 128;  // neighbours whose spread off the plane is the noise
 
 // What the ray-parity check needs of each point's kNN row (self first, ascending distance):
-// its nearest kPatchNeighbours, the distance to the last of them, and the RMS distance of the
-// row's points from the plane through the point with normal v (the noise level, on noisy clouds).
+// its nearest kParityNeighbours, the distance to its kSpacingNeighbour-th, and the RMS distances
+// from the plane through the point with normal v of the row's points (the noise level, on noisy
+// clouds) and of the nearest kParityNeighbours (few enough that curvature and the far side of a
+// thin part hardly enter it).
 struct ParityRows {
   std::vector<std::int32_t> near;
-  std::vector<float> near_dist, offset;
-  explicit ParityRows(std::size_t n) : near(n * kPatchNeighbours, -1), near_dist(n), offset(n) {}
+  std::vector<float> near_dist, offset, near_offset;
+  explicit ParityRows(std::size_t n)
+      : near(n * kParityNeighbours, -1), near_dist(n), offset(n), near_offset(n) {}
   void record(const double* xyz, std::size_t i, const std::int64_t* nb, const float* d,
               std::size_t k, const float* v) {
+    const std::size_t k_near = std::min<std::size_t>(k, kParityNeighbours + 1);
     int filled = 0;
     double sq = 0;
     for (std::size_t j = 0; j < k; ++j) {
-      if (nb[j] != static_cast<std::int64_t>(i) && filled < kPatchNeighbours)
-        near[i * kPatchNeighbours + filled++] = static_cast<std::int32_t>(nb[j]);
+      if (nb[j] != static_cast<std::int64_t>(i) && filled < kParityNeighbours)
+        near[i * kParityNeighbours + filled++] = static_cast<std::int32_t>(nb[j]);
       const double* q = xyz + 3 * nb[j];
       const double* p = xyz + 3 * i;
       const double h = (q[0] - p[0]) * v[0] + (q[1] - p[1]) * v[1] + (q[2] - p[2]) * v[2];
       sq += h * h;
+      if (j + 1 == k_near) near_offset[i] = static_cast<float>(std::sqrt(sq / double(k_near)));
     }
-    near_dist[i] = d[std::min<std::size_t>(kPatchNeighbours, k - 1)];
+    near_dist[i] = d[std::min<std::size_t>(kSpacingNeighbour, k - 1)];
     offset[i] = static_cast<float>(std::sqrt(sq / double(k)));
   }
 };
 
 // One self-kNN pass for all per-point inputs: the jitter sigma (distance to the k_sigma-th
-// neighbour), the multi-scale PCA axis (k in {16, 32, 64, 128}, capped at n), and the nearest
-// kPatchNeighbours with the distance to the last of them.
+// neighbour), the multi-scale PCA axis (k in {16, 32, 64, 128}, capped at n), and the ray-parity
+// rows.
 void sigma_and_axes(const KnnIndex& index, const NglOptions& o, int threads,
                     std::vector<double>& sigma, std::vector<float>& axis, ParityRows& rows) {
   const std::size_t n = index.size();
@@ -172,7 +178,7 @@ void sigma_and_axes(const KnnIndex& index, const NglOptions& o, int threads,
   if (count == 0) ks[count++] = std::max<std::size_t>(3, n);
   const std::size_t k_sigma = std::min<std::size_t>(o.k_sigma + 1, n);  // +1: row starts with self
   const std::size_t k =
-      std::min(n, std::max({k_sigma, ks[count - 1], std::size_t{kPatchNeighbours + 1}}));
+      std::min(n, std::max({k_sigma, ks[count - 1], std::size_t{kParityNeighbours + 1}}));
   sigma.resize(n);
   axis.resize(3 * n);
   const std::size_t k_noise = std::min(k, kNoiseNeighbours + 1);
@@ -192,8 +198,13 @@ std::size_t parity_flip(const std::vector<float>& x, ParityRows& rows, double sc
     std::nth_element(v.begin(), v.begin() + n / 2, v.end());
     return double(v[n / 2]);
   };
-  const detail::RayParityInput in{x.data(), n, rows.near.data(), kPatchNeighbours,
-                                  median(rows.near_dist) * scale, median(rows.offset) * scale};
+  const detail::RayParityInput in{x.data(),
+                                  n,
+                                  rows.near.data(),
+                                  kParityNeighbours,
+                                  median(rows.near_dist) * scale,
+                                  median(rows.offset) * scale,
+                                  median(rows.near_offset) * scale};
   return detail::flip_inward_patches(in, normals, threads);
 }
 
@@ -202,9 +213,9 @@ std::size_t parity_flip(const std::vector<float>& x, ParityRows& rows, double sc
 std::size_t turn_inward_patches(const double* points, std::size_t n, int num_threads,
                                 float* normals) {
   if (normals == nullptr) throw std::invalid_argument("normals is a null pointer");
-  if (n < kPatchNeighbours + 1)
+  if (n < kSpacingNeighbour + 1)
     throw std::invalid_argument("the ray-parity check needs at least " +
-                                std::to_string(kPatchNeighbours + 1) + " points");
+                                std::to_string(kSpacingNeighbour + 1) + " points");
   const int threads = resolve_threads(num_threads);
   KnnIndex index(points, n);
   double scale = 1;

@@ -12,22 +12,24 @@ namespace nglo::detail {
 struct RayParityInput {
   const float* x;                 // n x 3 points, normalised (bounding-box centre 0, extent 1)
   std::size_t n;
-  const std::int32_t* neighbours;  // n x k nearest neighbours of each point, self excluded
-  int k;
-  double spacing;                 // median distance to the k-th neighbour, normalised units
+  const std::int32_t* neighbours;  // n x k nearest neighbours of each point, self excluded (-1:
+  int k;                           // none), ascending; the first 8 link patches
+  double spacing;                 // median distance to the 8th neighbour, normalised units
   double noise;                   // median RMS distance of ~128 neighbours from a point's plane
+  double surface_noise;           // the same over the 16 nearest (no curvature, no thin parts)
 };
 
-// Splits the cloud into patches of consistently oriented neighbours, casts rays from up to 32
-// points of each part both ways along its normal through a voxel occupancy grid, and flips
-// the parts whose parity votes say inward (at least 5 votes, 3x as many as outward). Patches
-// are cut into blocks of a few cells first, so a wrong part that leaks into a right one is
-// voted on apart.
-// Rays whose two directions agree in parity (thin parts merged in the grid, holes, open
-// surfaces) abstain, so open or ambiguous clouds are left as they are; clouds whose noise
-// exceeds the point spacing are not checked at all. Deterministic and
-// independent of num_threads. Repeats until a pass turns nothing (at most 3 passes); returns
-// how many normals changed side.
+// Casts a ray from every point both ways along its normal, finding the surfaces it crosses from
+// a voxel occupancy grid and the points near the ray (so the two sides of a thin part count
+// twice). Then splits the cloud into patches of consistently oriented neighbours, cut into
+// blocks of a few cells (so a wrong part that leaks into a right one is voted on apart), and
+// turns round the parts whose votes say inward (at least 5, 3x as many as outward), until a
+// pass turns nothing (at most 3 passes); last, in up to 3 passes, each point whose votes with
+// those of its k neighbours on its side say inward (at least 3, 3x as many as outward).
+// Rays whose two directions agree in parity (holes, open surfaces) abstain, so open or
+// ambiguous clouds are left as they are; clouds whose noise exceeds the point spacing are not
+// checked at all. Deterministic and independent of num_threads. Returns how many normals changed
+// side.
 std::size_t flip_inward_patches(const RayParityInput& in, float* normals, int num_threads);
 
 }  // namespace nglo::detail
