@@ -194,15 +194,17 @@ void sigma_and_axes(const KnnIndex& index, const NglOptions& o, int threads,
 std::size_t parity_flip(const std::vector<float>& x, ParityRows& rows, double scale,
                         float* normals, int threads) {
   const std::size_t n = x.size() / 3;
-  auto median = [n](std::vector<float>& v) {
+  auto median = [n](std::vector<float> v) {
     std::nth_element(v.begin(), v.begin() + n / 2, v.end());
     return double(v[n / 2]);
   };
+  for (float& d : rows.near_dist) d = static_cast<float>(d * scale);  // to normalised units
   const detail::RayParityInput in{x.data(),
                                   n,
                                   rows.near.data(),
                                   kParityNeighbours,
-                                  median(rows.near_dist) * scale,
+                                  rows.near_dist.data(),
+                                  median(rows.near_dist),
                                   median(rows.offset) * scale,
                                   median(rows.near_offset) * scale};
   return detail::flip_inward_patches(in, normals, threads);

@@ -26,11 +26,16 @@ constexpr int kGap = 1;         // empty cells that end an occupied run
 // x RayParityInput::surface_noise if larger) off the tangent plane of the one before starts a
 // new wall.
 constexpr double kTubeRadius = 0.8;
+constexpr double kSplat = 0.6;
 constexpr double kWallTolerance = 0.75;
 constexpr double kNoiseTolerance = 4;
 constexpr int kMinVotes = 5;    // a part is turned round on at least this many inward votes ...
 constexpr int kVoteRatio = 3;   // ... and this many times as many inward as outward votes
 constexpr int kMinPointVotes = 3;  // the same for a point among its neighbours on its side
+// No point step where surface_noise >= this x spacing: there neighbouring rays err together.
+// On the training split no-noise and low-noise clouds lie at 0.00-0.41, medium noise at
+// 0.52-0.55; the point step helped the former and cost the latter.
+constexpr double kMaxPointNoise = 0.45;
 constexpr int kPasses = 3;      // passes at most, of each kind
 constexpr int kCellsPerBlock = 3;  // patches are also cut into blocks of this many cells a side,
                                    // so a wrong part that leaks into a right one is voted apart
@@ -56,7 +61,8 @@ struct Patches {
 // Occupied cells of a voxel grid, with the points in each (cells sorted by index, points by cell).
 class OccupancyGrid {
  public:
-  OccupancyGrid(const float* x, std::size_t n, double cell) : x_(x) {
+  OccupancyGrid(const float* x, const float* normals, const float* local, std::size_t n,
+                double cell) : x_(x) {
     cell_ = std::max(cell, 1.0 / (kMaxCells - 4));
     dim_ = static_cast<int>(std::ceil(1.0 / cell_)) + 4;
     bits_.assign((std::size_t(dim_) * dim_ * dim_ + 63) / 64, 0);
@@ -65,6 +71,24 @@ class OccupancyGrid {
       const std::size_t c = index(x[3 * i], x[3 * i + 1], x[3 * i + 2]);
       bits_[c / 64] |= std::uint64_t(1) << (c % 64);
       keyed[i] = {c, static_cast<std::uint32_t>(i)};
+      const double rho = kSplat * local[i];
+      if (rho <= 0.5 * cell_) continue;
+      // Sparse points also fill the cells of a disk round them in their tangent plane.
+      const int h = std::min(3, static_cast<int>(std::ceil(rho / cell_)));
+      const int c0[3] = {coord(x[3 * i]), coord(x[3 * i + 1]), coord(x[3 * i + 2])};
+      const float* nn = normals + 3 * i;
+      for (int a = -h; a <= h; ++a)
+        for (int b = -h; b <= h; ++b)
+          for (int e = -h; e <= h; ++e) {
+            const int cc[3] = {c0[0] + a, c0[1] + b, c0[2] + e};
+            if (!inside(cc)) continue;
+            double u[3];
+            for (int d = 0; d < 3; ++d) u[d] = (cc[d] + 0.5 - to_grid(x[3 * i + d])) * cell_;
+            const double along = u[0] * nn[0] + u[1] * nn[1] + u[2] * nn[2];
+            if (u[0] * u[0] + u[1] * u[1] + u[2] * u[2] > rho * rho || std::fabs(along) > 0.5 * cell_) continue;
+            const std::size_t f = flat(cc);
+            bits_[f / 64] |= std::uint64_t(1) << (f % 64);
+          }
     }
     std::sort(keyed.begin(), keyed.end());
     members_.resize(n);
@@ -92,6 +116,7 @@ class OccupancyGrid {
   template <class F>
   void for_points(const int* c, F&& f) const {
     const std::size_t k = std::lower_bound(cells_.begin(), cells_.end(), flat(c)) - cells_.begin();
+    if (k == cells_.size() || cells_[k] != flat(c)) return;  // filled by a splat only
     for (std::uint32_t j = starts_[k]; j < starts_[k + 1]; ++j) f(members_[j]);
   }
   const float* point(std::uint32_t i) const { return x_ + 3 * std::size_t(i); }
@@ -300,15 +325,16 @@ std::size_t point_pass(const RayParityInput& in, float* normals, std::vector<sig
 std::size_t flip_inward_patches(const RayParityInput& in, float* normals, int num_threads) {
   // Noise beyond the sampling spacing makes the occupied shell porous and the parity a coin toss.
   if (in.n == 0 || in.noise >= kMaxNoisePerSpacing * in.spacing) return 0;
-  const OccupancyGrid grid(in.x, in.n, kCellPerSpacing * in.spacing);
+  const OccupancyGrid grid(in.x, normals, in.local_spacing, in.n, kCellPerSpacing * in.spacing);
   std::vector<signed char> vote = cast_votes(in, grid, normals, num_threads);
   // Repeated until a pass turns nothing: a part turned round can join a neighbouring patch and
   // so change the next pass's vote.
   std::vector<unsigned char> turned(in.n, 0);
   for (int pass = 0; pass < kPasses; ++pass)
     if (part_pass(in, grid, normals, vote, turned) == 0) break;
-  for (int pass = 0; pass < kPasses; ++pass)
-    if (point_pass(in, normals, vote, turned) == 0) break;
+  if (in.surface_noise < kMaxPointNoise * in.spacing)
+    for (int pass = 0; pass < kPasses; ++pass)
+      if (point_pass(in, normals, vote, turned) == 0) break;
   return static_cast<std::size_t>(std::count(turned.begin(), turned.end(), 1));
 }
 

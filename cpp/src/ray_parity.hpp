@@ -14,7 +14,8 @@ struct RayParityInput {
   std::size_t n;
   const std::int32_t* neighbours;  // n x k nearest neighbours of each point, self excluded (-1:
   int k;                           // none), ascending; the first 8 link patches
-  double spacing;                 // median distance to the 8th neighbour, normalised units
+  const float* local_spacing;     // n: each point's distance to its 8th neighbour, normalised
+  double spacing;                 // their median
   double noise;                   // median RMS distance of ~128 neighbours from a point's plane
   double surface_noise;           // the same over the 16 nearest (no curvature, no thin parts)
 };
