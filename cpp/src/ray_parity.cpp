@@ -26,6 +26,9 @@ constexpr int kGap = 1;         // empty cells that end an occupied run
 // x RayParityInput::surface_noise if larger) off the tangent plane of the one before starts a
 // new wall.
 constexpr double kTubeRadius = 0.8;
+// Each point also fills the cells of a disk in its tangent plane, of radius this x its own 8th-
+// neighbour distance, when that exceeds half a cell (sparser than the median): rays then cannot
+// slip through the holes of a sparse band (density stripes) and mislead the dense ones' votes.
 constexpr double kSplat = 0.6;
 constexpr double kWallTolerance = 0.75;
 constexpr double kNoiseTolerance = 4;
@@ -58,7 +61,8 @@ struct Patches {
   }
 };
 
-// Occupied cells of a voxel grid, with the points in each (cells sorted by index, points by cell).
+// Occupied cells of a voxel grid, with the points in each (cells sorted by index, points by cell);
+// cells filled by kSplat disks only hold no points.
 class OccupancyGrid {
  public:
   OccupancyGrid(const float* x, const float* normals, const float* local, std::size_t n,
@@ -73,7 +77,6 @@ class OccupancyGrid {
       keyed[i] = {c, static_cast<std::uint32_t>(i)};
       const double rho = kSplat * local[i];
       if (rho <= 0.5 * cell_) continue;
-      // Sparse points also fill the cells of a disk round them in their tangent plane.
       const int h = std::min(3, static_cast<int>(std::ceil(rho / cell_)));
       const int c0[3] = {coord(x[3 * i]), coord(x[3 * i + 1]), coord(x[3 * i + 2])};
       const float* nn = normals + 3 * i;

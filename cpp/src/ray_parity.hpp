@@ -21,12 +21,13 @@ struct RayParityInput {
 };
 
 // Casts a ray from every point both ways along its normal, finding the surfaces it crosses from
-// a voxel occupancy grid and the points near the ray (so the two sides of a thin part count
-// twice). Then splits the cloud into patches of consistently oriented neighbours, cut into
-// blocks of a few cells (so a wrong part that leaks into a right one is voted on apart), and
-// turns round the parts whose votes say inward (at least 5, 3x as many as outward), until a
-// pass turns nothing (at most 3 passes); last, in up to 3 passes, each point whose votes with
-// those of its k neighbours on its side say inward (at least 3, 3x as many as outward).
+// a voxel occupancy grid (sparse points fill a small tangent disk of cells) and the points near
+// the ray (so the two sides of a thin part count twice). Then splits the cloud into patches of
+// consistently oriented neighbours, cut into blocks of a few cells (so a wrong part that leaks
+// into a right one is voted on apart), and turns round the parts whose votes say inward (at
+// least 5, 3x as many as outward), until a pass turns nothing (at most 3 passes); last, in up
+// to 3 passes, each point whose votes with those of its k neighbours on its side say inward (at
+// least 3, 3x as many as outward), on clouds whose surface noise is below 0.45 spacings.
 // Rays whose two directions agree in parity (holes, open surfaces) abstain, so open or
 // ambiguous clouds are left as they are; clouds whose noise exceeds the point spacing are not
 // checked at all. Deterministic and independent of num_threads. Returns how many normals changed
