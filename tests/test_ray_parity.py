@@ -69,6 +69,19 @@ def test_open_sheet_is_left_alone():
     np.testing.assert_array_equal(out, normals)
 
 
+def test_wavy_sheet_with_density_gradient_is_left_alone():
+    # An open sheet has no inside: nothing may turn, however sparse parts of it are.
+    rng = np.random.default_rng(12)
+    xy = rng.uniform(-1, 1, (200000, 2))
+    xy = xy[rng.uniform(0, 1, len(xy)) < 0.05 + 0.95 * (xy[:, 0] + 1) / 2][:40000]  # 20:1 density
+    pts = np.c_[xy, 0.25 * np.sin(4 * xy[:, 0]) * np.cos(3 * xy[:, 1])]
+    normals = np.tile(np.float32([0, 0, 1]), (len(pts), 1))
+    normals[xy[:, 1] > 0.4] *= -1
+    out, turned = _turn(pts, normals)
+    assert turned == 0
+    np.testing.assert_array_equal(out, normals)
+
+
 def test_cloud_noisier_than_its_spacing_is_left_alone():
     # Noise beyond the point spacing makes the occupied shell porous: no votes are trusted.
     rng = np.random.default_rng(8)

@@ -40,6 +40,10 @@ constexpr int kMinPointVotes = 3;  // the same for a point among its neighbours 
 // 0.52-0.55; the point step helped the former and cost the latter.
 constexpr double kMaxPointNoise = 0.45;
 constexpr int kPasses = 3;      // passes at most, of each kind
+// Clouds where fewer rays than this share decide are left alone: parity means nothing without an
+// inside (open sheets), and a few stray votes must not turn a whole patch. Closed training and
+// benchmark clouds decided 63-100 % of their rays, an open wavy sheet below 1 %.
+constexpr double kMinDecided = 0.1;
 constexpr int kCellsPerBlock = 3;  // patches are also cut into blocks of this many cells a side,
                                    // so a wrong part that leaks into a right one is voted apart
 
@@ -330,6 +334,8 @@ std::size_t flip_inward_patches(const RayParityInput& in, float* normals, int nu
   if (in.n == 0 || in.noise >= kMaxNoisePerSpacing * in.spacing) return 0;
   const OccupancyGrid grid(in.x, normals, in.local_spacing, in.n, kCellPerSpacing * in.spacing);
   std::vector<signed char> vote = cast_votes(in, grid, normals, num_threads);
+  const auto decided = in.n - static_cast<std::size_t>(std::count(vote.begin(), vote.end(), 0));
+  if (double(decided) < kMinDecided * double(in.n)) return 0;
   // Repeated until a pass turns nothing: a part turned round can join a neighbouring patch and
   // so change the next pass's vote.
   std::vector<unsigned char> turned(in.n, 0);
