@@ -26,12 +26,12 @@ constexpr int kGap = 1;         // empty cells that end an occupied run
 // x RayParityInput::surface_noise if larger) off the tangent plane of the one before starts a
 // new wall.
 constexpr double kTubeRadius = 0.8;
+constexpr double kWallTolerance = 0.75;
+constexpr double kNoiseTolerance = 4;
 // Each point also fills the cells of a disk in its tangent plane, of radius this x its own 8th-
 // neighbour distance, when that exceeds half a cell (sparser than the median): rays then cannot
 // slip through the holes of a sparse band (density stripes) and mislead the dense ones' votes.
 constexpr double kSplat = 0.6;
-constexpr double kWallTolerance = 0.75;
-constexpr double kNoiseTolerance = 4;
 constexpr int kMinVotes = 5;    // a part is turned round on at least this many inward votes ...
 constexpr int kVoteRatio = 3;   // ... and this many times as many inward as outward votes
 constexpr int kMinPointVotes = 3;  // the same for a point among its neighbours on its side
@@ -76,13 +76,13 @@ class OccupancyGrid {
     bits_.assign((std::size_t(dim_) * dim_ * dim_ + 63) / 64, 0);
     std::vector<std::pair<std::uint64_t, std::uint32_t>> keyed(n);
     for (std::size_t i = 0; i < n; ++i) {
-      const std::size_t c = index(x[3 * i], x[3 * i + 1], x[3 * i + 2]);
+      const int c0[3] = {coord(x[3 * i]), coord(x[3 * i + 1]), coord(x[3 * i + 2])};
+      const std::size_t c = flat(c0);
       bits_[c / 64] |= std::uint64_t(1) << (c % 64);
       keyed[i] = {c, static_cast<std::uint32_t>(i)};
       const double rho = kSplat * local[i];
       if (rho <= 0.5 * cell_) continue;
       const int h = std::min(3, static_cast<int>(std::ceil(rho / cell_)));
-      const int c0[3] = {coord(x[3 * i]), coord(x[3 * i + 1]), coord(x[3 * i + 2])};
       const float* nn = normals + 3 * i;
       for (int a = -h; a <= h; ++a)
         for (int b = -h; b <= h; ++b)
@@ -92,7 +92,8 @@ class OccupancyGrid {
             double u[3];
             for (int d = 0; d < 3; ++d) u[d] = (cc[d] + 0.5 - to_grid(x[3 * i + d])) * cell_;
             const double along = u[0] * nn[0] + u[1] * nn[1] + u[2] * nn[2];
-            if (u[0] * u[0] + u[1] * u[1] + u[2] * u[2] > rho * rho || std::fabs(along) > 0.5 * cell_) continue;
+            const double r2 = u[0] * u[0] + u[1] * u[1] + u[2] * u[2];
+            if (r2 > rho * rho || std::fabs(along) > 0.5 * cell_) continue;
             const std::size_t f = flat(cc);
             bits_[f / 64] |= std::uint64_t(1) << (f % 64);
           }
@@ -131,9 +132,6 @@ class OccupancyGrid {
  private:
   std::size_t flat(const int* c) const { return (std::size_t(c[0]) * dim_ + c[1]) * dim_ + c[2]; }
   int coord(double v) const { return static_cast<int>(std::floor(to_grid(v))); }
-  std::size_t index(double px, double py, double pz) const {
-    return (std::size_t(coord(px)) * dim_ + coord(py)) * dim_ + coord(pz);
-  }
   const float* x_;
   double cell_;
   int dim_;
@@ -186,11 +184,11 @@ int crossings(const OccupancyGrid& g, const float* normals, std::uint32_t self, 
   bare.clear();  // [begin, end) of the runs after the first without points in the tube
   bool in_run = true, start = true;
   int empty = 0;
-  double run_begin = 0, enter = 0;
+  double run_begin = 0;
   std::size_t run_hits = 0;
   while (g.inside(cell)) {
     const int a = next[0] < next[1] ? (next[0] < next[2] ? 0 : 2) : (next[1] < next[2] ? 1 : 2);
-    enter = next[a] * g.cell();
+    const double enter = next[a] * g.cell();  // where the ray enters the next cell
     cell[a] += step[a];
     next[a] += delta[a];
     if (g.occupied(cell)) {

@@ -28,10 +28,10 @@ struct RayParityInput {
 // least 5, 3x as many as outward), until a pass turns nothing (at most 3 passes); last, in up
 // to 3 passes, each point whose votes with those of its k neighbours on its side say inward (at
 // least 3, 3x as many as outward), on clouds whose surface noise is below 0.45 spacings.
-// Rays whose two directions agree in parity (holes, open surfaces) abstain, so open or
-// ambiguous clouds are left as they are; clouds whose noise exceeds the point spacing are not
-// checked at all. Deterministic and independent of num_threads. Returns how many normals changed
-// side.
+// Rays whose two directions agree in parity (holes, open surfaces) abstain, and a cloud where
+// fewer than 10 % of the rays decide is left as it is; clouds whose noise exceeds the point
+// spacing are not checked at all. Deterministic and independent of num_threads. Returns how many
+// normals changed side.
 std::size_t flip_inward_patches(const RayParityInput& in, float* normals, int num_threads);
 
 }  // namespace nglo::detail
