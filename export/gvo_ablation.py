@@ -4,10 +4,12 @@ no NGL fit: the candidates are the same plane fits the runtime computes).
 
     python -m export.gvo_ablation --out bench_out/gvo_ablation.md
 
-Rows: NGL's own normal (its multi-scale PCA rule, no network), the best single scale per category (an oracle
+Rows: NGL's own normal (its multi-scale PCA rule, no network), the best single fit per category (an oracle
 no single setting reaches), the shipped design, and one change each: argmin of the predicted
 angles instead of the blend, fewer scales (largest 256 or 128 neighbours), no agreement
-features between candidates, no context (each candidate judged alone), the angle loss alone.
+features between candidates, no context (each candidate judged alone), the angle loss alone, and the candidate kinds alone
+(plain fits only: the design before guided fits; guided fits only). The guides are NGL's axes
+turned to the side of the true normal (as in training), so no NGL fit is needed.
 """
 
 from __future__ import annotations
@@ -22,28 +24,40 @@ import torch
 from nglo_rt import _core
 from nglo_rt.bench import datasets
 
-from .gvo_data import ScaleSet, cached_scale_set
+from .gvo_data import FIELDS, ScaleSet, add_examples, cached_scale_set
 from .gvo_model import GvoNet, GvoShape
-from .gvo_data import FIELDS, add_examples
 from .gvo_train import VAL_SHAPES, fit
 
-# (label, scales kept, agreement features, context, loss weights, selection)
+S = len(_core.GVO_DEFAULTS["scales"])
+OWN = _core.GVO_DEFAULTS["features"] - _core.GVO_DEFAULTS["candidates"] + 1  # before the pairwise terms
+BOTH = "both"
+# (label, scales kept, kinds, agreement features, context, loss weights, selection)
 VARIANTS = (
-    ("shipped: 6 scales (16-512), blend", 6, True, True, (0.5, 1.0, 1.0), "blend"),
-    ("argmin of predicted angles", 6, True, True, (0.5, 1.0, 1.0), "argmin"),
-    ("5 scales (16-256)", 5, True, True, (0.5, 1.0, 1.0), "blend"),
-    ("4 scales (16-128, NGL's)", 4, True, True, (0.5, 1.0, 1.0), "blend"),
-    ("no agreement features", 6, False, True, (0.5, 1.0, 1.0), "blend"),
-    ("no context (candidates judged alone)", 6, True, False, (0.5, 1.0, 1.0), "blend"),
-    ("angle loss only", 6, True, True, (1.0, 0.0, 0.0), "blend"),
+    ("shipped: 6 scales (16-512) x plain + guided, blend", 6, BOTH, True, True, (0.5, 1.0, 1.0), "blend"),
+    ("argmin of predicted angles", 6, BOTH, True, True, (0.5, 1.0, 1.0), "argmin"),
+    ("plain fits only (no guides)", 6, "plain", True, True, (0.5, 1.0, 1.0), "blend"),
+    ("guided fits only", 6, "guided", True, True, (0.5, 1.0, 1.0), "blend"),
+    ("5 scales (16-256)", 5, BOTH, True, True, (0.5, 1.0, 1.0), "blend"),
+    ("4 scales (16-128, NGL's)", 4, BOTH, True, True, (0.5, 1.0, 1.0), "blend"),
+    ("no agreement features", 6, BOTH, False, True, (0.5, 1.0, 1.0), "blend"),
+    ("no context (candidates judged alone)", 6, BOTH, True, False, (0.5, 1.0, 1.0), "blend"),
+    ("angle loss only", 6, BOTH, True, True, (1.0, 0.0, 0.0), "blend"),
 )
 
 
-def keep(ss: ScaleSet, scales: int, agreement: bool) -> ScaleSet:
-    """The first ``scales`` candidates; each one's agreement terms with the others kept (the
-    first scales - 1 of its block, which lists the other scales in order) or dropped."""
-    f = ss.features[:, :scales, :5 + (scales - 1 if agreement else 0)]
-    return ScaleSet(np.ascontiguousarray(ss.axes[:, :scales]), np.ascontiguousarray(f), ss.normals,
+def keep(ss: ScaleSet, scales: int, kinds: str, agreement: bool) -> ScaleSet:
+    """The candidates of the first ``scales`` scales of the given kinds (plain, guided or both),
+    with the pairwise agreement terms among them kept or dropped; plain-only drops the guide
+    features too (the design without guides)."""
+    plain, guided = list(range(scales)), list(range(S, S + scales))
+    cands = {"plain": plain, "guided": guided, BOTH: plain + guided}[kinds]
+    own = list(range(5)) if kinds == "plain" else list(range(OWN))
+    cols = []
+    for c in cands:  # candidate c's block lists the other candidates t != c in order
+        pair = [OWN + (t if t < c else t - 1) for t in cands if t != c] if agreement else []
+        cols.append(own + pair)
+    f = np.stack([ss.features[:, c, col] for c, col in zip(cands, cols)], axis=1)
+    return ScaleSet(np.ascontiguousarray(ss.axes[:, cands]), np.ascontiguousarray(f), ss.normals,
                     ss.ngl_axes, ss.cloud, ss.names)
 
 
@@ -108,10 +122,10 @@ def main(argv=None) -> int:
         print(label, rows[-1][1], np.mean(list(b.values())), flush=True)
 
     add("NGL's own normal (multi-scale PCA, no network)", val_all.ngl_errors(), bench_all.ngl_errors())
-    for label, scales, agreement, context, weights, selection in VARIANTS:
-        train, val, bench = (keep(s, scales, agreement) for s in (train_all, val_all, bench_all))
-        shape = GvoShape(scales=GvoShape.scales[:scales], features=train.features.shape[-1],
-                         context=context)
+    for label, scales, kinds, agreement, context, weights, selection in VARIANTS:
+        train, val, bench = (keep(s, scales, kinds, agreement) for s in (train_all, val_all, bench_all))
+        shape = GvoShape(scales=GvoShape.scales[:scales], guided=kinds == BOTH,
+                         features=train.features.shape[-1], context=context)
         flat = train.features.reshape(-1, shape.features).astype(np.float64)
         torch.manual_seed(args.seed)
         net = GvoNet(shape, mean=flat.mean(0), std=flat.std(0) + 1e-6)
@@ -133,7 +147,7 @@ def main(argv=None) -> int:
     for label, v, b in rows:
         lines.append(f"| {label} | {v:.2f} | {np.mean([b[c] for c in cats]):.2f} | "
                      + " | ".join(f"{b[c]:.2f}" for c in cats) + " |")
-    lines.append(f"| best single scale per category (oracle) |  | {np.mean(list(best_fixed.values())):.2f} | "
+    lines.append(f"| best single fit (one scale, plain or guided) per category (oracle) |  | {np.mean(list(best_fixed.values())):.2f} | "
                  + " | ".join(f"{best_fixed[c]:.2f}" for c in cats) + " |")
     text = "\n".join(lines)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)

@@ -2,7 +2,9 @@
 
 Clouds come from ``nglo_rt.bench.datasets.load_cloud(split="train")`` in all six benchmark
 categories (same noise levels and density variations) at 100k and 20k points; the candidates
-and features from ``nglo_rt._core.scale_fits``, the code inference runs.
+and features from ``nglo_rt._core.scale_fits``, the code inference runs. Its guide normals are
+NGL's (the multi-scale PCA axis NGL returns) turned to the side of the true normal: NGL's
+orientation without its rare wrong patches, so the fits need no NGL fit per training cloud.
 """
 
 from __future__ import annotations
@@ -15,13 +17,13 @@ import numpy as np
 from nglo_rt import _core
 from nglo_rt.bench import datasets
 
-FEATURES_VERSION = "biweight-fits-1"  # part of the cache key: bump when scale_fits changes
+FEATURES_VERSION = "guided-fits-1"  # part of the cache key: bump when scale_fits changes
 
 
 @dataclasses.dataclass
 class ScaleSet:
-    axes: np.ndarray  # (P, S, 3) float32 unit candidate normals, cloud frame
-    features: np.ndarray  # (P, S, F) float32, what the network reads
+    axes: np.ndarray  # (P, C, 3) float32 unit candidate normals, cloud frame
+    features: np.ndarray  # (P, C, F) float32, what the network reads
     normals: np.ndarray  # (P, 3) float32 true unit normals
     ngl_axes: np.ndarray  # (P, 3) float32 NGL's unoriented normal (multi-scale PCA, 16..128)
     cloud: np.ndarray  # (P,) int32 cloud number (into names)
@@ -35,7 +37,7 @@ class ScaleSet:
                         self.ngl_axes[mask], self.cloud[mask], self.names)
 
     def errors(self) -> np.ndarray:
-        """(P, S) unoriented angle (radians) of each candidate to the true normal."""
+        """(P, C) unoriented angle (radians) of each candidate to the true normal."""
         cos = np.abs(np.einsum("psi,pi->ps", self.axes, self.normals))
         return np.arccos(np.clip(cos, 0.0, 1.0)).astype(np.float32)
 
@@ -78,11 +80,18 @@ NGL_SCALES = [16, 32, 64, 128]  # NGL's multi-scale PCA (cpp/src/ngl.cpp)
 
 def add_examples(out: dict, index, rows: np.ndarray, normals: np.ndarray, threads: int) -> None:
     """Appends the candidates, features, true normals and NGL's axis of ``rows`` to ``out``."""
-    axes, features = _core.scale_fits(index, rows, threads)
+    ngl_axes = _core.multiscale_pca_normals(index, NGL_SCALES, threads)
+    axes, features = _core.scale_fits(index, rows, oriented_guides(ngl_axes, normals), threads)
     out["axes"].append(axes)
     out["features"].append(features)
     out["normals"].append(normals[rows].astype(np.float32))
-    out["ngl_axes"].append(_core.multiscale_pca_normals(index, NGL_SCALES, threads)[rows])
+    out["ngl_axes"].append(ngl_axes[rows])
+
+
+def oriented_guides(ngl_axes: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """NGL's axes (N, 3) turned to the side of the true normals (N, 3): the guides of training."""
+    side = np.where(np.einsum("pi,pi->p", ngl_axes, normals) < 0, -1.0, 1.0).astype(np.float32)
+    return np.ascontiguousarray(ngl_axes * side[:, None], dtype=np.float32)
 
 
 def cached_scale_set(path: Path, **kw) -> ScaleSet:

@@ -52,8 +52,10 @@ def main(argv=None) -> int:
 
     weights = Path(args.weights)
     net = load_net(weights)
-    if list(net.shape.scales) != list(_core.GVO_DEFAULTS["scales"]):
-        raise SystemExit("the model's scales differ from the core's")
+    if (list(net.shape.scales) != list(_core.GVO_DEFAULTS["scales"])
+            or net.shape.candidates != _core.GVO_DEFAULTS["candidates"]
+            or net.shape.features != _core.GVO_DEFAULTS["features"]):
+        raise SystemExit("the model's candidates or features differ from the core's")
     path = export(net, Path(args.out))
     record_path = weights.parent / "record.json"
     record = json.loads(record_path.read_text()) if record_path.exists() else None

@@ -1,9 +1,10 @@
 """GVO: the PyTorch model that scores a point's candidate normals (training and export only).
 
 The candidates are the point's plane fits at the scales of ``nglo_rt._core.scale_fits`` (16 to
-512 nearest points); each comes with rotation-, translation- and scale-invariant features (how
+512 nearest points), plain and guided (neighbours weighted by how well their NGL normal agrees
+with the point's); each comes with rotation-, translation- and scale-invariant features (how
 flat the neighbourhood is at that scale, how far the point lies off its plane, how much the
-candidate disagrees with the others). The network predicts each candidate's unoriented angle to
+candidate disagrees with the NGL normal and with the others). The network predicts each candidate's unoriented angle to
 the true normal (the paper's angle head, over candidates chosen by geometry instead of at
 random) and turns the predictions into blend weights, softmax(-angle / temperature); the
 runtime's normal is the dominant axis of the weighted candidates (``_core.blend_axes``).
@@ -21,14 +22,15 @@ from torch import nn
 @dataclasses.dataclass(frozen=True)
 class GvoShape:
     scales: tuple = (16, 32, 64, 128, 256, 512)  # must equal the core's (GVO_DEFAULTS["scales"])
-    features: int = 10  # per candidate (GVO_DEFAULTS["features"])
+    guided: bool = True  # a guided fit per scale after the plain ones (False: plain only, ablation)
+    features: int = 18  # per candidate (GVO_DEFAULTS["features"])
     hidden: int = 96  # first layer: the candidate's own features + every candidate's (context)
     head: int = 64  # second layer
     context: bool = True  # False: each candidate judged from its own features alone (ablation)
 
     @property
-    def candidates(self) -> int:
-        return len(self.scales)
+    def candidates(self) -> int:  # GVO_DEFAULTS["candidates"]
+        return len(self.scales) * (2 if self.guided else 1)
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -37,7 +39,7 @@ class GvoShape:
 
 
 class GvoNet(nn.Module):
-    """features (B, S, F) -> (predicted angles (B, S) in radians, blend weights (B, S))."""
+    """features (B, C, F) -> (predicted angles (B, C) in radians, blend weights (B, C))."""
 
     def __init__(self, shape: GvoShape = GvoShape(), mean=None, std=None):
         super().__init__()
@@ -46,7 +48,7 @@ class GvoNet(nn.Module):
         # Feature standardisation from the training set, part of the exported graph.
         self.register_buffer("mean", torch.zeros(f) if mean is None else torch.as_tensor(mean).float())
         self.register_buffer("std", torch.ones(f) if std is None else torch.as_tensor(std).float())
-        self.register_buffer("which", torch.eye(s))  # the candidate's scale, one-hot
+        self.register_buffer("which", torch.eye(s))  # which candidate (scale and kind), one-hot
         self.own = nn.Linear(f + s, h)
         self.context = nn.Linear(s * f, h, bias=False) if shape.context else None
         self.hidden2 = nn.Linear(h, shape.head)

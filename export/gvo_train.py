@@ -128,8 +128,10 @@ def main(argv=None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     shape = GvoShape()
-    if list(shape.scales) != list(_core.GVO_DEFAULTS["scales"]):
-        raise SystemExit(f"model scales {shape.scales} differ from the core's {_core.GVO_DEFAULTS['scales']}")
+    if (list(shape.scales) != list(_core.GVO_DEFAULTS["scales"])
+            or shape.candidates != _core.GVO_DEFAULTS["candidates"]
+            or shape.features != _core.GVO_DEFAULTS["features"]):
+        raise SystemExit(f"model shape {shape} differs from the core's {_core.GVO_DEFAULTS}")
     cache = Path(args.data_cache) if args.data_cache else out.parent / "examples.npz"
     t_data = time.time()
     data = cached_scale_set(cache, per_cloud=args.per_cloud, seed=args.seed, mesh_dir=args.mesh_dir,

@@ -46,8 +46,9 @@ def test_onnx_graph_matches_pytorch_on_identical_inputs():
         pytest.skip(f"training weights not present at {weights}")
     net = load_net(weights)
     refiner = GvoRefiner(num_threads=1)
-    pts, _ = _sphere(3000, 0, noise=0.01)
-    axes, features = _core.scale_fits(_core.KnnIndex(pts), np.arange(0, 3000, 5), 1)
+    pts, truth = _sphere(3000, 0, noise=0.01)
+    guides = truth.astype(np.float32)
+    axes, features = _core.scale_fits(_core.KnnIndex(pts), np.arange(0, 3000, 5), guides, 1)
     angles, w = refiner.score(features)
     with torch.no_grad():
         t_angles, t_w = net(torch.from_numpy(features))
@@ -62,8 +63,8 @@ def test_onnx_graph_matches_pytorch_on_identical_inputs():
 
 def test_bad_feature_shapes_are_rejected():
     refiner = GvoRefiner(num_threads=1)
-    with pytest.raises(ValueError, match=r"features must have shape \(P, 6, 10\)"):
-        refiner.score(np.zeros((4, 5, 10), np.float32))
+    with pytest.raises(ValueError, match=r"features must have shape \(P, 12, 18\)"):
+        refiner.score(np.zeros((4, 6, 18), np.float32))
 
 
 def test_refined_normals_are_unit_outward_and_repeatable():
@@ -118,3 +119,4 @@ def test_core_scales_match_the_shipped_card():
     card = load_card()
     assert card["shape"]["scales"] == _core.GVO_DEFAULTS["scales"]
     assert card["shape"]["features"] == _core.GVO_DEFAULTS["features"]
+    assert len(card["shape"]["scales"]) * (2 if card["shape"]["guided"] else 1) == _core.GVO_DEFAULTS["candidates"]

@@ -1,4 +1,5 @@
-"""The candidates GVO scores: multi-scale plane fits (``_core.scale_fits``) and their blend."""
+"""The candidates GVO scores: multi-scale plane fits, plain and guided (``_core.scale_fits``),
+and their blend."""
 
 from __future__ import annotations
 
@@ -8,6 +9,8 @@ import pytest
 from nglo_rt import _core
 
 SCALES = _core.GVO_DEFAULTS["scales"]
+CANDIDATES = _core.GVO_DEFAULTS["candidates"]
+OWN = 7  # per-candidate features before the pairwise terms
 
 
 def _cloud(n=3000, seed=0):
@@ -16,40 +19,78 @@ def _cloud(n=3000, seed=0):
     return p + 0.01 * rng.normal(size=p.shape)
 
 
-def _brute_force(points, i):
-    """Axes and the first five features of point i from a full sort and weighted PCA (numpy)."""
+def _guides(points):
+    """Oriented guide normals: the 32-NN PCA axes turned away from the centroid."""
+    g = _core.pca_normals(_core.KnnIndex(points), 32, 1)
+    side = np.sign(((points - points.mean(0)) * g).sum(1))
+    return np.ascontiguousarray(g * np.where(side == 0, 1, side)[:, None], dtype=np.float32)
+
+
+def _brute_force(points, guides, i):
+    """Axes and the first OWN features of point i's candidates (plain fits at every scale, then
+    guided ones) from a full sort and weighted PCA (numpy)."""
     d = np.linalg.norm(points - points[i], axis=1)
     order = np.lexsort((np.arange(len(points)), d))
     order = np.concatenate([[i], order[order != i]])
-    axes, feats = [], []
-    for k in SCALES:
-        x = points[order[:k]] - points[i]
-        r = np.linalg.norm(x[-1])
-        weight = (1 - (np.linalg.norm(x, axis=1) / r) ** 2) ** 2  # the fits' taper
-        mean = weight @ x / weight.sum()
-        w, v = np.linalg.eigh(np.cov(x.T, aweights=weight, bias=True))
-        n = v[:, 0]
-        if len(axes) == 0:
-            r0 = r
-        axes.append(n)
-        feats.append([*(0.5 * np.log(w / r**2)), np.log(r / r0), abs(mean @ n) / r])
-    return np.array(axes), np.array(feats)
+    g = guides.astype(np.float64)
+    fits = {True: [], False: []}
+    for guided in (False, True):
+        for k in SCALES:
+            x = points[order[:k]] - points[i]
+            r = np.linalg.norm(x[-1])
+            r0 = np.linalg.norm(points[order[SCALES[0] - 1]] - points[i])
+            taper = (1 - (np.linalg.norm(x, axis=1) / r) ** 2) ** 2  # the fits' taper
+            weight = taper * (np.maximum(g[order[:k]] @ g[i], 0) ** 4 if guided else 1)
+            mean = weight @ x / weight.sum()
+            w, v = np.linalg.eigh(np.cov(x.T, aweights=weight, bias=True))
+            n = v[:, 0]
+            fits[guided].append((n, [*(0.5 * np.log(w / r**2)), np.log(r / r0), abs(mean @ n) / r,
+                                     np.log(max(1 - abs(n @ g[i]), 1e-7)),
+                                     np.log(weight.sum() / taper.sum())]))
+    both = fits[False] + fits[True]
+    return np.array([a for a, _ in both]), np.array([f for _, f in both])
 
 
 def test_fits_agree_with_brute_force_weighted_pca():
     pts = _cloud()
+    guides = _guides(pts)
     rows = np.array([0, 17, 999, 2500])
-    axes, features = _core.scale_fits(_core.KnnIndex(pts), rows, 2)
-    assert axes.shape == (4, len(SCALES), 3) and features.shape == (4, len(SCALES), _core.GVO_DEFAULTS["features"])
+    axes, features = _core.scale_fits(_core.KnnIndex(pts), rows, guides, 2)
+    assert CANDIDATES == 2 * len(SCALES)
+    assert axes.shape == (4, CANDIDATES, 3)
+    assert features.shape == (4, CANDIDATES, _core.GVO_DEFAULTS["features"]) == (4, CANDIDATES, OWN + CANDIDATES - 1)
     for j, i in enumerate(rows):
-        a, f = _brute_force(pts, i)
+        a, f = _brute_force(pts, guides, i)
         np.testing.assert_allclose(np.abs((axes[j] * a).sum(1)), 1.0, atol=1e-5)
-        np.testing.assert_allclose(features[j, :, :5], f, atol=2e-4)
+        np.testing.assert_allclose(features[j, :, :5], f[:, :5], atol=2e-4)
+        # The disagreement with the guide is a log of 1 - cos: compare the cosines.
+        np.testing.assert_allclose(np.exp(features[j, :, 5]), np.exp(f[:, 5]), atol=1e-5)
+        np.testing.assert_allclose(features[j, :, 6], f[:, 6], atol=1e-4)
     np.testing.assert_allclose(np.linalg.norm(axes, axis=2), 1.0, atol=1e-6)
-    # The pairwise terms: log(1 - |a_s . a_t|) for t != s, in scale order.
+    np.testing.assert_array_equal(features[:, :len(SCALES), 6], 0)  # plain fits keep all weight
+    assert (features[:, len(SCALES):, 6] <= 1e-6).all()
+    # The pairwise terms: log(1 - |a_c . a_t|) for t != c, in candidate order.
     cos = np.abs(np.einsum("si,ti->st", axes[0], axes[0]))
-    expected = np.log(np.maximum(1 - cos[0, 1:], 1e-7))
-    np.testing.assert_allclose(features[0, 0, 5:], expected, atol=1e-3)
+    for c in (0, 7):
+        expected = np.log(np.maximum(1 - np.delete(cos[c], c), 1e-7))
+        np.testing.assert_allclose(np.exp(features[0, c, OWN:]), np.exp(expected), atol=1e-5)
+
+
+def test_guided_fits_keep_to_the_face_at_a_sharp_edge():
+    # Two faces of a right-angled edge, exact normals as guides: near the edge the plain fits
+    # at large scales tilt towards the bisector, the guided ones stay on the point's face.
+    rng = np.random.default_rng(6)
+    u = rng.uniform(-1, 1, size=(4000, 2))
+    top = np.c_[np.abs(u[:2000, 0]), u[:2000, 1], np.zeros(2000)]  # x >= 0, z = 0, normal +z
+    side = np.c_[np.zeros(2000), u[2000:, 1], -np.abs(u[2000:, 0])]  # x = 0, z <= 0, normal -x
+    pts = np.r_[top, side]
+    guides = np.r_[np.tile([0, 0, 1], (2000, 1)), np.tile([-1, 0, 0], (2000, 1))].astype(np.float32)
+    near = np.flatnonzero((pts[:, 0] > 0.02) & (pts[:, 0] < 0.06) & (np.abs(pts[:, 1]) < 0.5))
+    axes, _ = _core.scale_fits(_core.KnnIndex(pts), near, guides, 1)
+    err = np.degrees(np.arccos(np.clip(np.abs(axes[..., 2]), 0, 1)))  # to the top's normal
+    big = len(SCALES) - 1
+    assert err[:, big].mean() > 10  # the plain 512-point fit straddles the edge
+    assert err[:, len(SCALES) + big].mean() < 1  # its guided twin does not
 
 
 def test_fits_are_invariant_to_rotation_translation_and_scale():
@@ -57,21 +98,24 @@ def test_fits_are_invariant_to_rotation_translation_and_scale():
     q, _ = np.linalg.qr(np.random.default_rng(2).normal(size=(3, 3)))
     moved = 7.0 * pts @ q.T + [1e3, -5.0, 2.0]
     rows = np.arange(0, 3000, 37)
-    a0, f0 = _core.scale_fits(_core.KnnIndex(pts), rows, 1)
-    a1, f1 = _core.scale_fits(_core.KnnIndex(moved), rows, 1)
+    guides = _guides(pts)
+    a0, f0 = _core.scale_fits(_core.KnnIndex(pts), rows, guides, 1)
+    a1, f1 = _core.scale_fits(_core.KnnIndex(moved), rows, np.ascontiguousarray(guides @ q.T.astype(np.float32)), 1)
     np.testing.assert_allclose(f1[..., :5], f0[..., :5], atol=1e-3)
+    np.testing.assert_allclose(f1[..., 6], f0[..., 6], atol=1e-3)
     np.testing.assert_allclose(np.abs((a1 * (a0 @ q.T)).sum(-1)), 1.0, atol=1e-4)
 
 
 def test_all_points_equal_listed_rows_and_threads_do_not_matter():
     pts = _cloud(seed=3)
     index = _core.KnnIndex(pts)
-    a_all, f_all = _core.scale_fits(index, None, 1)
+    guides = _guides(pts)
+    a_all, f_all = _core.scale_fits(index, None, guides, 1)
     rows = np.array([2999, 5, 5, 1200])
-    a_rows, f_rows = _core.scale_fits(index, rows, 2)
+    a_rows, f_rows = _core.scale_fits(index, rows, guides, 2)
     np.testing.assert_array_equal(a_rows, a_all[rows])
     np.testing.assert_array_equal(f_rows, f_all[rows])
-    a2, f2 = _core.scale_fits(index, None, 2)
+    a2, f2 = _core.scale_fits(index, None, guides, 2)
     np.testing.assert_array_equal(a2, a_all)
     np.testing.assert_array_equal(f2, f_all)
 
@@ -80,19 +124,27 @@ def test_exact_plane_and_duplicates_give_finite_features():
     rng = np.random.default_rng(4)
     plane = np.c_[rng.uniform(size=(1000, 2)), np.zeros(1000)]
     plane[:20] = plane[0]  # 20 coincident points
-    axes, features = _core.scale_fits(_core.KnnIndex(plane), np.array([0, 500]), 1)
+    guides = np.tile(np.float32([0, 0, 1]), (1000, 1))
+    guides[::2] *= -1  # half the guides disagree: guided fits keep few neighbours
+    axes, features = _core.scale_fits(_core.KnnIndex(plane), np.array([0, 500]), guides, 1)
     assert np.isfinite(features).all()
     np.testing.assert_allclose(np.abs(axes[1, :, 2]), 1.0, atol=1e-6)
 
 
 def test_bad_input_is_rejected():
-    index = _core.KnnIndex(_cloud(n=600))
+    pts = _cloud(n=600)
+    index, guides = _core.KnnIndex(pts), _guides(pts)
     with pytest.raises(ValueError, match="not a point index"):
-        _core.scale_fits(index, np.array([0, 600]), 1)
+        _core.scale_fits(index, np.array([0, 600]), guides, 1)
+    small = _cloud(n=300)
     with pytest.raises(ValueError, match="at least 512 points"):
-        _core.scale_fits(_core.KnnIndex(_cloud(n=300)), None, 1)
+        _core.scale_fits(_core.KnnIndex(small), None, _guides(small), 1)
     with pytest.raises(ValueError, match="one-dimensional"):
-        _core.scale_fits(index, np.zeros((2, 2), np.int64), 1)
+        _core.scale_fits(index, np.zeros((2, 2), np.int64), guides, 1)
+    with pytest.raises(ValueError, match="one row per indexed point"):
+        _core.scale_fits(index, None, guides[:-1], 1)
+    with pytest.raises(ValueError, match=r"guides must have shape \(M, 3\)"):
+        _core.scale_fits(index, None, guides[:, :2], 1)
 
 
 def test_blend_picks_the_weighted_axis_whatever_the_signs_and_faces_the_side():

@@ -27,9 +27,9 @@ GvoRefiner::GvoRefiner(const GvoOptions& options, int num_threads) : impl_(new I
   s.net = std::make_unique<detail::OrtModel>(api, options.model_dir + "/gvo.onnx", s.threads,
                                              std::vector<std::string>{"features"},
                                              std::vector<std::string>{"angles", "weights"});
-  if (s.net->output_dim(0, 1) != std::int64_t(kScaleCount))
+  if (s.net->output_dim(0, 1) != std::int64_t(kCandidateCount))
     throw std::runtime_error("GVO model: it scores " + std::to_string(s.net->output_dim(0, 1)) +
-                             " candidates, the core fits " + std::to_string(kScaleCount) + " scales");
+                             " candidates, the core fits " + std::to_string(kCandidateCount));
 }
 
 GvoRefiner::~GvoRefiner() = default;
@@ -39,7 +39,7 @@ std::size_t GvoRefiner::min_points() const { return kScales[kScaleCount - 1]; }
 
 void GvoRefiner::score(const float* features, std::size_t count, float* angles, float* weights) const {
   const auto c = static_cast<std::int64_t>(count);
-  const auto S = static_cast<std::int64_t>(kScaleCount);
+  const auto S = static_cast<std::int64_t>(kCandidateCount);
   impl_->net->run({{const_cast<float*>(features), {c, S, std::int64_t(kScaleFeatures)}}},
                   {{angles, {c, S}}, {weights, {c, S}}});
 }
@@ -47,7 +47,7 @@ void GvoRefiner::score(const float* features, std::size_t count, float* angles, 
 void GvoRefiner::refine(const KnnIndex& index, const float* coarse, float* normals,
                         float* confidence) const {
   const Impl& s = *impl_;
-  const std::size_t n = index.size(), S = kScaleCount;
+  const std::size_t n = index.size(), S = kCandidateCount;
   if (n < min_points())
     throw std::invalid_argument("GVO needs at least " + std::to_string(min_points()) +
                                 " points, got " + std::to_string(n));
@@ -65,7 +65,7 @@ void GvoRefiner::refine(const KnnIndex& index, const float* coarse, float* norma
       rows[j] = static_cast<std::int64_t>(order[begin + j]);
       std::copy(coarse + 3 * rows[j], coarse + 3 * rows[j] + 3, sides.data() + 3 * j);
     }
-    scale_fits(index, rows.data(), c, s.threads, axes.data(), features.data());
+    scale_fits(index, rows.data(), c, coarse, s.threads, axes.data(), features.data());
     score(features.data(), c, angles.data(), weights.data());
     blend_axes(axes.data(), weights.data(), c, S, sides.data(), out.data());
     for (std::size_t j = 0; j < c; ++j) {

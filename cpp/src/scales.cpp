@@ -11,53 +11,74 @@ namespace nglo {
 
 namespace {
 
-// Fits of one neighbour row (self first, ascending distance) at every scale: covariances of the
-// scale's k nearest points under the weights (1 - (d / r)^2)^2 (d: distance from the point, r: to
-// the k-th neighbour), which fade the ball's rim in and measured better than hard balls on
-// held-out meshes. Coordinates are relative to the point (well conditioned far from the origin).
-void fit_row(const double* xyz, std::size_t i, const std::int64_t* nb, const float* dist,
-             float* axes, float* features) {
+// Weighted sums of one fit: total weight, first and second moments of the offsets.
+struct Moments {
+  double w0 = 0, s1[3] = {0, 0, 0}, s2[3][3] = {{0, 0, 0}, {0, 0, 0}, {0, 0, 0}};
+  void add(double w, const double* u) {
+    w0 += w;
+    for (int r = 0; r < 3; ++r) {
+      s1[r] += w * u[r];
+      for (int c = r; c < 3; ++c) s2[r][c] += w * u[r] * u[c];
+    }
+  }
+};
+
+// The candidate's axis and its first kOwnFeatures features from its moments.
+void fit_candidate(const Moments& m, double radius, double r0, double plain_w0, const float* guide,
+                   float* a, float* f) {
+  double c[3][3], mean[3] = {0, 0, 0};
+  if (m.w0 > 0)
+    for (int d = 0; d < 3; ++d) mean[d] = m.s1[d] / m.w0;
+  for (int r = 0; r < 3; ++r)
+    for (int q = r; q < 3; ++q) c[r][q] = c[q][r] = m.w0 > 0 ? m.s2[r][q] / m.w0 - mean[r] * mean[q] : 0.0;
+  double values[3];
+  if (!detail::least_variance_axis(c, values, a)) {  // all neighbours coincide: no plane
+    std::fill(f, f + kOwnFeatures, 0.0f);
+    return;
+  }
+  const double floor = 1e-14 * radius * radius;  // keeps the logs finite on exact planes
+  for (int e = 0; e < 3; ++e)
+    f[e] = static_cast<float>(0.5 * std::log(std::max(values[e], floor) / (radius * radius)));
+  f[3] = static_cast<float>(std::log(radius / r0));
+  f[4] = static_cast<float>(std::fabs(mean[0] * a[0] + mean[1] * a[1] + mean[2] * a[2]) / radius);
+  const double g = std::fabs(double(a[0]) * guide[0] + double(a[1]) * guide[1] + double(a[2]) * guide[2]);
+  f[5] = static_cast<float>(std::log(std::max(1.0 - g, 1e-7)));
+  f[6] = static_cast<float>(std::log(std::max(m.w0 / std::max(plain_w0, 1e-300), 1e-7)));
+}
+
+// Candidates of one neighbour row (self first, ascending distance): per scale a plain fit, the
+// scale's k nearest points under the weights (1 - (d / r)^2)^2, which fade the ball's rim in and
+// measured better than hard balls on held-out meshes, and a guided fit that also weights each
+// neighbour by max(0, g_i . g_j)^4. Coordinates are relative to the point (well conditioned far
+// from the origin).
+void fit_row(const double* xyz, const float* guides, std::size_t i, const std::int64_t* nb,
+             const float* dist, float* axes, float* features) {
   const double* o = xyz + 3 * i;
-  double r0 = 0;
+  const float* gi = guides + 3 * i;
+  const double r0 = std::max(double(dist[kScales[0] - 1]), 1e-300);
   for (std::size_t s = 0; s < kScaleCount; ++s) {
     const std::size_t k = kScales[s];
     const double radius = std::max(double(dist[k - 1]), 1e-300);
-    if (s == 0) r0 = radius;
-    double w0 = 0, s1[3] = {0, 0, 0}, s2[3][3] = {{0, 0, 0}, {0, 0, 0}, {0, 0, 0}};
+    Moments plain, guided;
     for (std::size_t j = 0; j < k; ++j) {
       const double q = double(dist[j]) / radius;
       const double w = (1.0 - q * q) * (1.0 - q * q);
+      const float* gj = guides + 3 * nb[j];
+      const double agree = std::max(0.0, double(gi[0]) * gj[0] + double(gi[1]) * gj[1] + double(gi[2]) * gj[2]);
       double u[3];
       for (int d = 0; d < 3; ++d) u[d] = xyz[3 * nb[j] + d] - o[d];
-      w0 += w;
-      for (int r = 0; r < 3; ++r) {
-        s1[r] += w * u[r];
-        for (int c = r; c < 3; ++c) s2[r][c] += w * u[r] * u[c];
-      }
+      plain.add(w, u);
+      guided.add(w * (agree * agree) * (agree * agree), u);
     }
-    float* a = axes + 3 * s;
-    float* f = features + kScaleFeatures * s;
-    double c[3][3], mean[3] = {0, 0, 0};
-    if (w0 > 0)
-      for (int d = 0; d < 3; ++d) mean[d] = s1[d] / w0;
-    for (int r = 0; r < 3; ++r)
-      for (int q = r; q < 3; ++q) c[r][q] = c[q][r] = w0 > 0 ? s2[r][q] / w0 - mean[r] * mean[q] : 0.0;
-    double values[3];
-    if (!detail::least_variance_axis(c, values, a)) {  // all neighbours coincide: no plane
-      std::fill(f, f + 5, 0.0f);
-      continue;
-    }
-    const double floor = 1e-14 * radius * radius;  // keeps the logs finite on exact planes
-    for (int e = 0; e < 3; ++e)
-      f[e] = static_cast<float>(0.5 * std::log(std::max(values[e], floor) / (radius * radius)));
-    f[3] = static_cast<float>(std::log(radius / r0));
-    f[4] = static_cast<float>(std::fabs(mean[0] * a[0] + mean[1] * a[1] + mean[2] * a[2]) / radius);
+    const std::size_t t = kScaleCount + s;
+    fit_candidate(plain, radius, r0, plain.w0, gi, axes + 3 * s, features + kScaleFeatures * s);
+    fit_candidate(guided, radius, r0, plain.w0, gi, axes + 3 * t, features + kScaleFeatures * t);
   }
-  for (std::size_t s = 0; s < kScaleCount; ++s) {
-    float* f = features + kScaleFeatures * s + 5;
-    for (std::size_t t = 0; t < kScaleCount; ++t) {
+  for (std::size_t s = 0; s < kCandidateCount; ++s) {
+    float* f = features + kScaleFeatures * s + kOwnFeatures;
+    const float* a = axes + 3 * s;
+    for (std::size_t t = 0; t < kCandidateCount; ++t) {
       if (t == s) continue;
-      const float* a = axes + 3 * s;
       const float* b = axes + 3 * t;
       const double cos = std::fabs(double(a[0]) * b[0] + double(a[1]) * b[1] + double(a[2]) * b[2]);
       *f++ = static_cast<float>(std::log(std::max(1.0 - cos, 1e-7)));
@@ -68,18 +89,19 @@ void fit_row(const double* xyz, std::size_t i, const std::int64_t* nb, const flo
 }  // namespace
 
 void scale_fits(const KnnIndex& index, const std::int64_t* rows, std::size_t count,
-                int num_threads, float* axes, float* features) {
+                const float* guides, int num_threads, float* axes, float* features) {
   const std::size_t k = kScales[kScaleCount - 1];
   if (index.size() < k)
     throw std::invalid_argument("scale fits need at least " + std::to_string(k) + " points, got " +
                                 std::to_string(index.size()));
   if (axes == nullptr || features == nullptr) throw std::invalid_argument("null output pointer");
+  if (guides == nullptr) throw std::invalid_argument("scale fits need guide normals");
   const double* xyz = index.centred_points();
-  const std::size_t A = 3 * kScaleCount, F = kScaleFeatures * kScaleCount;
+  const std::size_t A = 3 * kCandidateCount, F = kScaleFeatures * kCandidateCount;
   if (rows == nullptr) {
     if (count != index.size()) throw std::invalid_argument("count must equal the cloud size");
     index.visit_self(k, num_threads, [&](std::size_t i, const std::int64_t* nb, const float* d) {
-      fit_row(xyz, i, nb, d, axes + A * i, features + F * i);
+      fit_row(xyz, guides, i, nb, d, axes + A * i, features + F * i);
     });
     return;
   }
@@ -88,7 +110,7 @@ void scale_fits(const KnnIndex& index, const std::int64_t* rows, std::size_t cou
       throw std::invalid_argument("row " + std::to_string(rows[s]) + " is not a point index");
   index.visit_rows(rows, count, k, num_threads,
                    [&](std::size_t s, const std::int64_t* nb, const float* d) {
-                     fit_row(xyz, static_cast<std::size_t>(rows[s]), nb, d, axes + A * s,
+                     fit_row(xyz, guides, static_cast<std::size_t>(rows[s]), nb, d, axes + A * s,
                              features + F * s);
                    });
 }

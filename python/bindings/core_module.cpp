@@ -116,6 +116,7 @@ PYBIND11_MODULE(_core, m) {
     const nglo::GvoOptions g;  // runtime settings, single-sourced in C++
     py::dict gd;
     gd["scales"] = std::vector<std::size_t>(nglo::kScales, nglo::kScales + nglo::kScaleCount);
+    gd["candidates"] = nglo::kCandidateCount;
     gd["features"] = nglo::kScaleFeatures;
     gd["chunk"] = g.chunk;
     m.attr("GVO_DEFAULTS") = gd;
@@ -136,7 +137,9 @@ PYBIND11_MODULE(_core, m) {
       py::arg("index"), py::arg("ks"), py::arg("num_threads"));
   m.def(
       "scale_fits",
-      [](const nglo::KnnIndex& index, py::object rows, int num_threads) {
+      [](const nglo::KnnIndex& index, py::object rows, const Floats& guides, int num_threads) {
+        if (rows3(guides, "guides") != index.size())
+          throw std::invalid_argument("guides must have one row per indexed point");
         py::array_t<std::int64_t, py::array::c_style | py::array::forcecast> r;
         const std::int64_t* rp = nullptr;
         std::size_t count = index.size();
@@ -147,18 +150,19 @@ PYBIND11_MODULE(_core, m) {
           count = static_cast<std::size_t>(r.shape(0));
         }
         const auto c = static_cast<py::ssize_t>(count);
-        const auto S = static_cast<py::ssize_t>(nglo::kScaleCount);
+        const auto S = static_cast<py::ssize_t>(nglo::kCandidateCount);
         py::array_t<float> axes({c, S, py::ssize_t{3}});
         py::array_t<float> features({c, S, static_cast<py::ssize_t>(nglo::kScaleFeatures)});
         float* ap = axes.mutable_data();
         float* fp = features.mutable_data();
+        const float* gp = guides.data();
         {
           py::gil_scoped_release release;
-          nglo::scale_fits(index, rp, count, num_threads, ap, fp);
+          nglo::scale_fits(index, rp, count, gp, num_threads, ap, fp);
         }
         return py::make_tuple(axes, features);
       },
-      py::arg("index"), py::arg("rows"), py::arg("num_threads"));
+      py::arg("index"), py::arg("rows"), py::arg("guides"), py::arg("num_threads"));
   m.def(
       "blend_axes",
       [](const Floats& axes, const Floats& weights, py::object sides) {
@@ -215,14 +219,14 @@ PYBIND11_MODULE(_core, m) {
       .def(
           "score",
           [](const nglo::GvoRefiner& self, const Floats& features) {
-            if (features.ndim() != 3 || features.shape(1) != py::ssize_t(nglo::kScaleCount) ||
+            if (features.ndim() != 3 || features.shape(1) != py::ssize_t(nglo::kCandidateCount) ||
                 features.shape(2) != py::ssize_t(nglo::kScaleFeatures))
               throw std::invalid_argument("features must have shape (P, " +
-                                          std::to_string(nglo::kScaleCount) + ", " +
+                                          std::to_string(nglo::kCandidateCount) + ", " +
                                           std::to_string(nglo::kScaleFeatures) + ")");
             const auto c = features.shape(0);
-            py::array_t<float> angles({c, py::ssize_t(nglo::kScaleCount)});
-            py::array_t<float> weights({c, py::ssize_t(nglo::kScaleCount)});
+            py::array_t<float> angles({c, py::ssize_t(nglo::kCandidateCount)});
+            py::array_t<float> weights({c, py::ssize_t(nglo::kCandidateCount)});
             const float* fp = features.data();
             float* ap = angles.mutable_data();
             float* wp = weights.mutable_data();

@@ -25,7 +25,7 @@ GVO_DEFAULTS: dict[str, Any]
 def multiscale_pca_normals(index: KnnIndex, ks: list[int], num_threads: int) -> npt.NDArray[np.float32]: ...
 
 def scale_fits(
-    index: KnnIndex, rows: npt.ArrayLike | None, num_threads: int
+    index: KnnIndex, rows: npt.ArrayLike | None, guides: npt.NDArray[np.float32], num_threads: int
 ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]: ...
 def blend_axes(
     axes: npt.NDArray[np.float32], weights: npt.NDArray[np.float32],

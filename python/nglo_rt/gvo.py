@@ -36,24 +36,25 @@ def onnxruntime_library() -> Path:
 class GvoRefiner:
     """The GVO model loaded once (one onnxruntime session in the C++ core).
 
-    For every point, the core fits planes to its 16 ... 512 nearest points (``_core.scale_fits``);
-    the network predicts each fit's angle to the true normal and the refined normal is the
-    blend of the fits those predictions favour. ``refine`` is safe to call from several threads.
+    For every point, the core fits planes to its 16 ... 512 nearest points, plain and guided by
+    the NGL normals (``_core.scale_fits``); the network predicts each fit's angle to the true
+    normal and the refined normal is the blend of the fits those predictions favour. ``refine`` is safe to call from several threads.
     """
 
     def __init__(self, *, num_threads: int, model_dir: str | Path = MODELS_DIR):
         card = load_card(model_dir)
-        scales = list(card["shape"]["scales"])
-        if scales != list(_core.GVO_DEFAULTS["scales"]):  # the core fits what the model scores
-            raise ValueError(f"model card scales {scales} differ from the core's "
-                             f"{_core.GVO_DEFAULTS['scales']}")
+        shape = card["shape"]
+        core = {"scales": _core.GVO_DEFAULTS["scales"], "features": _core.GVO_DEFAULTS["features"]}
+        for key, want in core.items():  # the core fits what the model scores
+            if shape.get(key) != want:
+                raise ValueError(f"model card {key} {shape.get(key)} differ from the core's {want}")
         self.num_threads = num_threads
         self._core = _core.GvoRefiner(str(Path(model_dir)), str(onnxruntime_library()), num_threads)
         self.min_points = int(self._core.min_points)
 
     def score(self, features: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(predicted angles (P, S) in radians, blend weights (P, S)) for candidate features
-        (P, S, F) float32 (``_core.scale_fits``)."""
+        """(predicted angles (P, C) in radians, blend weights (P, C)) for candidate features
+        (P, C, F) float32 (``_core.scale_fits``)."""
         return self._core.score(np.ascontiguousarray(features, dtype=np.float32))
 
     def refine(self, index: "_core.KnnIndex", coarse: np.ndarray, *,

@@ -19,7 +19,7 @@ struct NGLO_API GvoOptions {
 };
 
 // The GVO network scores each point's candidate normals, its plane fits at the scales of
-// scales.hpp: a predicted unoriented angle per candidate, and from those the weights of a blend.
+// scales.hpp (plain and guided by the NGL normals): a predicted unoriented angle per candidate, and from those the weights of a blend.
 class NGLO_API GvoRefiner {
  public:
   GvoRefiner(const GvoOptions& options, int num_threads);
@@ -35,8 +35,8 @@ class NGLO_API GvoRefiner {
   // predicted angle). Deterministic; safe from several threads.
   void refine(const KnnIndex& index, const float* coarse, float* normals, float* confidence) const;
 
-  // The network, for tests: features (count x kScaleCount x kScaleFeatures) -> predicted angles
-  // (radians) and blend weights (each count x kScaleCount).
+  // The network, for tests: features (count x kCandidateCount x kScaleFeatures) -> predicted
+  // angles (radians) and blend weights (each count x kCandidateCount).
   void score(const float* features, std::size_t count, float* angles, float* weights) const;
 
  private:

@@ -14,20 +14,27 @@ namespace nglo {
 // The neighbourhood sizes: the k nearest points (the point itself included) for each candidate.
 constexpr std::size_t kScaleCount = 6;
 constexpr std::size_t kScales[kScaleCount] = {16, 32, 64, 128, 256, 512};
-// Each candidate is the least-variance axis of the scale's k nearest points weighted by
-// (1 - (d / r_s)^2)^2 (d: distance from the point). Per candidate s: log(sqrt(l0) / r_s),
-// log(sqrt(l1) / r_s), log(sqrt(l2) / r_s) (weighted covariance eigenvalues, ascending, about the
-// weighted mean), log(r_s / r_0), |mean . a_s| / r_s (how far
-// the point lies off its plane), then log(1 - |a_s . a_t|) for the other candidates t in scale
-// order. r_s = distance to the k-th neighbour. All invariant to rotation, translation and scale.
-constexpr std::size_t kScaleFeatures = 5 + kScaleCount - 1;
+// Two candidates per scale, kScaleCount plain fits then kScaleCount guided ones: the least-variance
+// axis of the scale's k nearest points weighted by (1 - (d / r_s)^2)^2 (d: distance from the
+// point, r_s: to the k-th neighbour), and for the guided fit also by max(0, g_i . g_j)^4 (g: the
+// points' oriented guide normals, NGL's), which drops the far side of edges and thin walls.
+constexpr std::size_t kCandidateCount = 2 * kScaleCount;
+// Per candidate c: log(sqrt(l0) / r_s), log(sqrt(l1) / r_s), log(sqrt(l2) / r_s) (weighted
+// covariance eigenvalues, ascending, about the weighted mean), log(r_s / r_0), |mean . a_c| / r_s
+// (how far the point lies off its plane), log(1 - |a_c . g_i|) (disagreement with the point's
+// guide), log of the fit's weight over the plain fit's at that scale (0 for plain fits), then
+// log(1 - |a_c . a_t|) for the other candidates t in candidate order. All invariant to rotation,
+// translation and scale.
+constexpr std::size_t kOwnFeatures = 7;
+constexpr std::size_t kScaleFeatures = kOwnFeatures + kCandidateCount - 1;
 
-// For `count` points (rows: indices into the cloud; nullptr = every point, in order): the unit
-// least-variance axis of each scale (count x kScaleCount x 3, largest component positive) and the
-// features above (count x kScaleCount x kScaleFeatures). Needs a cloud of at least kScales[last]
-// points. Deterministic; independent of num_threads.
+// For `count` points (rows: indices into the cloud; nullptr = every point, in order), given the
+// oriented unit guide normals of every indexed point (index.size() x 3): the unit axis of each
+// candidate (count x kCandidateCount x 3, largest component positive) and the features above
+// (count x kCandidateCount x kScaleFeatures). Needs a cloud of at least kScales[last] points.
+// Deterministic; independent of num_threads.
 NGLO_API void scale_fits(const KnnIndex& index, const std::int64_t* rows, std::size_t count,
-                         int num_threads, float* axes, float* features);
+                         const float* guides, int num_threads, float* axes, float* features);
 
 // One normal per point from weighted candidate axes (count x S x 3 unit; weights count x S,
 // >= 0): the dominant axis of sum_s w_s a_s a_s^T (sign-free, so the axes' signs do not matter),

@@ -1,7 +1,8 @@
 """GVO's selection compared: NGL's own normal (its multi-scale PCA rule, no network), the argmin
 of the network's predicted angles, and its blend (the runtime's), with each stage's cost.
 
-GVO's candidates are every point's weighted plane fits at 16 ... 512 neighbours (``_core.scale_fits``);
+GVO's candidates are every point's weighted plane fits at 16 ... 512 neighbours, plain and guided
+by NGL's normals (``_core.scale_fits``);
 metrics are on the 5000 evaluation points of each cloud, NGL's normals giving the side. Times
 are per 100k points, for the whole cloud (the runtime refines every point).
 """
@@ -33,7 +34,7 @@ def run(*, n_points: int = 100_000, threads: int = 2) -> str:
             index = _core.KnnIndex(cloud.points)
             scale = 1e5 / cloud.n_points
             t0 = time.perf_counter()
-            axes, features = _core.scale_fits(index, None, threads)
+            axes, features = _core.scale_fits(index, None, coarse, threads)
             t1 = time.perf_counter()
             angles, weights = refiner.score(features)
             t2 = time.perf_counter()
@@ -56,10 +57,10 @@ def run(*, n_points: int = 100_000, threads: int = 2) -> str:
     n_clouds = len(SHAPES) * len(CATEGORIES)
     lines = [f"GVO selection on {n_clouds} clouds ({', '.join(SHAPES)} x {', '.join(CATEGORIES)}), "
              f"{n_points} points, 5000 evaluation points each, {threads} threads. Cost per 100k "
-             f"points: plane fits at 6 scales {np.mean(t_fit):.2f} s, network {np.mean(t_net):.2f} s, "
+             f"points: plane fits (6 scales x plain + guided) {np.mean(t_fit):.2f} s, network {np.mean(t_net):.2f} s, "
              f"blend {np.mean(t_blend):.3f} s.",
              "", "| selection | candidates | RMSE_U | RMSE_O |", "|---|---|---|---|"]
-    for label, k in zip(labels, (4, 6, 6)):
+    for label, k in zip(labels, (4, _core.GVO_DEFAULTS["candidates"], _core.GVO_DEFAULTS["candidates"])):
         u, o = per[label]
         lines.append(f"| {label} | {k} | {np.mean(u):.2f} | {np.mean(o):.2f} |")
     return "\n".join(lines)
