@@ -1,15 +1,16 @@
 """GVO ablation: variants trained like the shipped model (same data, seed and steps), scored on
-held-out training meshes and on the benchmark's evaluation points (unoriented RMSE, which needs
-no NGL fit: the candidates are the same plane fits the runtime computes).
+held-out training meshes and on the benchmark's evaluation points (unoriented RMSE; the
+candidates are the same fits, guided by the same NGL directions, the runtime computes; no NGL
+fit is needed, since the guided fits ignore the signs).
 
     python -m export.gvo_ablation --out bench_out/gvo_ablation.md
 
 Rows: NGL's own normal (its multi-scale PCA rule, no network), the best single fit per category (an oracle
 no single setting reaches), the shipped design, and one change each: argmin of the predicted
 angles instead of the blend, fewer scales (largest 256 or 128 neighbours), no agreement
-features between candidates, no context (each candidate judged alone), the angle loss alone, and the candidate kinds alone
-(plain fits only: the design before guided fits; guided fits only). The guides are NGL's axes
-turned to the side of the true normal (as in training), so no NGL fit is needed.
+features between candidates, no context (each candidate judged alone), the angle loss alone,
+and the candidate kinds alone (plain fits only: the design before guided fits; guided only). The guides are NGL's normal
+directions (its multi-scale PCA axis), as in training and at inference.
 """
 
 from __future__ import annotations
@@ -68,7 +69,7 @@ def bench_set(threads: int) -> ScaleSet:
     for shape in datasets.list_shapes():
         for category in datasets.CATEGORIES:
             cloud = datasets.load_cloud(shape, category)
-            add_examples(out, _core.KnnIndex(cloud.points), cloud.eval_idx, cloud.normals, threads)
+            add_examples(out, cloud.points, cloud.eval_idx, cloud.normals, threads)
             out["cloud"].append(np.full(len(cloud.eval_idx), len(names), np.int32))
             names.append(f"{shape}/{category}/100000")
     return ScaleSet(*(np.concatenate(out[k]) for k in FIELDS), names)

@@ -2,9 +2,8 @@
 
 Clouds come from ``nglo_rt.bench.datasets.load_cloud(split="train")`` in all six benchmark
 categories (same noise levels and density variations) at 100k and 20k points; the candidates
-and features from ``nglo_rt._core.scale_fits``, the code inference runs. Its guide normals are
-NGL's (the multi-scale PCA axis NGL returns) turned to the side of the true normal: NGL's
-orientation without its rare wrong patches, so the fits need no NGL fit per training cloud.
+and features from ``nglo_rt._core.scale_fits``, the code inference runs, guided by NGL's normal
+directions (its multi-scale PCA axis; the guided fits ignore the signs NGL's fit gives them).
 """
 
 from __future__ import annotations
@@ -17,7 +16,7 @@ import numpy as np
 from nglo_rt import _core
 from nglo_rt.bench import datasets
 
-FEATURES_VERSION = "guided-fits-1"  # part of the cache key: bump when scale_fits changes
+FEATURES_VERSION = "guided-fits-unsigned-1"  # part of the cache key: bump when scale_fits changes
 
 
 @dataclasses.dataclass
@@ -66,8 +65,7 @@ def build_scale_set(*, per_cloud: int, sizes: tuple[int, ...] = (100_000, 20_000
                                             mesh_dir=mesh_dir, split="train")
                 take = min(cloud.n_points, max(1, per_cloud * size // sizes[0]))
                 rows = np.sort(rng.choice(cloud.n_points, size=take, replace=False)).astype(np.int64)
-                index = _core.KnnIndex(np.ascontiguousarray(cloud.points, dtype=np.float64))
-                add_examples(out, index, rows, cloud.normals, threads)
+                add_examples(out, cloud.points, rows, cloud.normals, threads)
                 out["cloud"].append(np.full(take, len(names), np.int32))
                 names.append(f"{shape}/{category}/{size}")
         log(f"  examples: {shape} done ({len(names)} clouds)")
@@ -78,20 +76,18 @@ FIELDS = ("axes", "features", "normals", "ngl_axes", "cloud")
 NGL_SCALES = [16, 32, 64, 128]  # NGL's multi-scale PCA (cpp/src/ngl.cpp)
 
 
-def add_examples(out: dict, index, rows: np.ndarray, normals: np.ndarray, threads: int) -> None:
-    """Appends the candidates, features, true normals and NGL's axis of ``rows`` to ``out``."""
-    ngl_axes = _core.multiscale_pca_normals(index, NGL_SCALES, threads)
-    axes, features = _core.scale_fits(index, rows, oriented_guides(ngl_axes, normals), threads)
+def add_examples(out: dict, points: np.ndarray, rows: np.ndarray, normals: np.ndarray,
+                 threads: int) -> None:
+    """Appends the candidates, features, true normals and NGL's axis of ``rows`` of the cloud
+    ``points`` to ``out``. The guides are NGL's normal directions, its multi-scale PCA axis,
+    exactly what inference feeds (the guided fits ignore signs, so no NGL fit is needed)."""
+    index = _core.KnnIndex(np.ascontiguousarray(points, dtype=np.float64))
+    guides = _core.multiscale_pca_normals(index, NGL_SCALES, threads)
+    axes, features = _core.scale_fits(index, rows, guides, threads)
     out["axes"].append(axes)
     out["features"].append(features)
     out["normals"].append(normals[rows].astype(np.float32))
-    out["ngl_axes"].append(ngl_axes[rows])
-
-
-def oriented_guides(ngl_axes: np.ndarray, normals: np.ndarray) -> np.ndarray:
-    """NGL's axes (N, 3) turned to the side of the true normals (N, 3): the guides of training."""
-    side = np.where(np.einsum("pi,pi->p", ngl_axes, normals) < 0, -1.0, 1.0).astype(np.float32)
-    return np.ascontiguousarray(ngl_axes * side[:, None], dtype=np.float32)
+    out["ngl_axes"].append(guides[rows])
 
 
 def cached_scale_set(path: Path, **kw) -> ScaleSet:

@@ -20,7 +20,7 @@ def _cloud(n=3000, seed=0):
 
 
 def _guides(points):
-    """Oriented guide normals: the 32-NN PCA axes turned away from the centroid."""
+    """Guide normals: the 32-NN PCA axes, turned away from the centroid."""
     g = _core.pca_normals(_core.KnnIndex(points), 32, 1)
     side = np.sign(((points - points.mean(0)) * g).sum(1))
     return np.ascontiguousarray(g * np.where(side == 0, 1, side)[:, None], dtype=np.float32)
@@ -40,7 +40,7 @@ def _brute_force(points, guides, i):
             r = np.linalg.norm(x[-1])
             r0 = np.linalg.norm(points[order[SCALES[0] - 1]] - points[i])
             taper = (1 - (np.linalg.norm(x, axis=1) / r) ** 2) ** 2  # the fits' taper
-            weight = taper * (np.maximum(g[order[:k]] @ g[i], 0) ** 4 if guided else 1)
+            weight = taper * ((g[order[:k]] @ g[i]) ** 4 if guided else 1)
             mean = weight @ x / weight.sum()
             w, v = np.linalg.eigh(np.cov(x.T, aweights=weight, bias=True))
             n = v[:, 0]
@@ -106,6 +106,17 @@ def test_fits_are_invariant_to_rotation_translation_and_scale():
     np.testing.assert_allclose(np.abs((a1 * (a0 @ q.T)).sum(-1)), 1.0, atol=1e-4)
 
 
+def test_guide_signs_do_not_matter():
+    # NGL's inside-out patches flip guides; the guided fits weigh neighbours by (g_i . g_j)^4.
+    pts = _cloud(seed=7)
+    index, guides = _core.KnnIndex(pts), _guides(pts)
+    signs = np.random.default_rng(8).choice([-1, 1], size=(len(pts), 1)).astype(np.float32)
+    a0, f0 = _core.scale_fits(index, None, guides, 1)
+    a1, f1 = _core.scale_fits(index, None, np.ascontiguousarray(guides * signs), 1)
+    np.testing.assert_array_equal(a1, a0)
+    np.testing.assert_array_equal(f1, f0)
+
+
 def test_all_points_equal_listed_rows_and_threads_do_not_matter():
     pts = _cloud(seed=3)
     index = _core.KnnIndex(pts)
@@ -125,7 +136,7 @@ def test_exact_plane_and_duplicates_give_finite_features():
     plane = np.c_[rng.uniform(size=(1000, 2)), np.zeros(1000)]
     plane[:20] = plane[0]  # 20 coincident points
     guides = np.tile(np.float32([0, 0, 1]), (1000, 1))
-    guides[::2] *= -1  # half the guides disagree: guided fits keep few neighbours
+    guides[1::2] = [1, 0, 0]  # half the guides at right angles: guided fits keep few neighbours
     axes, features = _core.scale_fits(_core.KnnIndex(plane), np.array([0, 500]), guides, 1)
     assert np.isfinite(features).all()
     np.testing.assert_allclose(np.abs(axes[1, :, 2]), 1.0, atol=1e-6)

@@ -49,7 +49,7 @@ void fit_candidate(const Moments& m, double radius, double r0, double plain_w0, 
 // Candidates of one neighbour row (self first, ascending distance): per scale a plain fit, the
 // scale's k nearest points under the weights (1 - (d / r)^2)^2, which fade the ball's rim in and
 // measured better than hard balls on held-out meshes, and a guided fit that also weights each
-// neighbour by max(0, g_i . g_j)^4. Coordinates are relative to the point (well conditioned far
+// neighbour by (g_i . g_j)^4 (sign-free: NGL's inside-out patches must not change it). Coordinates are relative to the point (well conditioned far
 // from the origin).
 void fit_row(const double* xyz, const float* guides, std::size_t i, const std::int64_t* nb,
              const float* dist, float* axes, float* features) {
@@ -64,7 +64,7 @@ void fit_row(const double* xyz, const float* guides, std::size_t i, const std::i
       const double q = double(dist[j]) / radius;
       const double w = (1.0 - q * q) * (1.0 - q * q);
       const float* gj = guides + 3 * nb[j];
-      const double agree = std::max(0.0, double(gi[0]) * gj[0] + double(gi[1]) * gj[1] + double(gi[2]) * gj[2]);
+      const double agree = std::fabs(double(gi[0]) * gj[0] + double(gi[1]) * gj[1] + double(gi[2]) * gj[2]);
       double u[3];
       for (int d = 0; d < 3; ++d) u[d] = xyz[3 * nb[j] + d] - o[d];
       plain.add(w, u);

@@ -16,8 +16,8 @@ constexpr std::size_t kScaleCount = 6;
 constexpr std::size_t kScales[kScaleCount] = {16, 32, 64, 128, 256, 512};
 // Two candidates per scale, kScaleCount plain fits then kScaleCount guided ones: the least-variance
 // axis of the scale's k nearest points weighted by (1 - (d / r_s)^2)^2 (d: distance from the
-// point, r_s: to the k-th neighbour), and for the guided fit also by max(0, g_i . g_j)^4 (g: the
-// points' oriented guide normals, NGL's), which drops the far side of edges and thin walls.
+// point, r_s: to the k-th neighbour), and for the guided fit also by (g_i . g_j)^4 (g: the
+// points' guide normals, NGL's; their signs do not matter), which drops the far side of edges.
 constexpr std::size_t kCandidateCount = 2 * kScaleCount;
 // Per candidate c: log(sqrt(l0) / r_s), log(sqrt(l1) / r_s), log(sqrt(l2) / r_s) (weighted
 // covariance eigenvalues, ascending, about the weighted mean), log(r_s / r_0), |mean . a_c| / r_s
@@ -29,7 +29,7 @@ constexpr std::size_t kOwnFeatures = 7;
 constexpr std::size_t kScaleFeatures = kOwnFeatures + kCandidateCount - 1;
 
 // For `count` points (rows: indices into the cloud; nullptr = every point, in order), given the
-// oriented unit guide normals of every indexed point (index.size() x 3): the unit axis of each
+// unit guide normals of every indexed point (index.size() x 3): the unit axis of each
 // candidate (count x kCandidateCount x 3, largest component positive) and the features above
 // (count x kCandidateCount x kScaleFeatures). Needs a cloud of at least kScales[last] points.
 // Deterministic; independent of num_threads.
