@@ -2,8 +2,8 @@
 
     python -m export.gvo_export --weights export/runs/gvo/gvo.pt
 
-``gvo.onnx``: features (P, S, F) -> predicted angles (P, S), blend weights (P, S); the feature
-standardisation is folded into it. Also writes ``gvo_card.json`` (the model card: shape, runtime
+``gvo.onnx``: features (P, C, F) -> predicted angles (P, C), blend weights (P, C) for C
+candidates; the feature standardisation is folded into it. Also writes ``gvo_card.json`` (the model card: shape, runtime
 settings and the training record) next to it.
 """
 
