@@ -11,6 +11,10 @@
 
 namespace nglo {
 
+namespace {
+constexpr std::size_t kScoreSlice = 1024;  // points per onnxruntime call
+}  // namespace
+
 struct GvoRefiner::Impl {
   GvoOptions options;
   int threads;
@@ -66,7 +70,12 @@ void GvoRefiner::refine(const KnnIndex& index, const float* coarse, float* norma
       std::copy(coarse + 3 * rows[j], coarse + 3 * rows[j] + 3, sides.data() + 3 * j);
     }
     scale_fits(index, rows.data(), c, coarse, s.threads, axes.data(), features.data());
-    score(features.data(), c, angles.data(), weights.data());
+    // The network runs on slices: onnxruntime keeps every layer's output of a call, so one call
+    // per chunk would hold ~20 KB per point (12 candidates x 96 + 64 floats, several times).
+    for (std::size_t b = 0; b < c; b += kScoreSlice) {
+      const std::size_t m = std::min(kScoreSlice, c - b);
+      score(features.data() + b * S * kScaleFeatures, m, angles.data() + b * S, weights.data() + b * S);
+    }
     blend_axes(axes.data(), weights.data(), c, S, sides.data(), out.data());
     for (std::size_t j = 0; j < c; ++j) {
       std::copy(out.data() + 3 * j, out.data() + 3 * j + 3, normals + 3 * rows[j]);
