@@ -60,7 +60,8 @@ class GvoRefiner:
     def refine(self, index: "_core.KnnIndex", coarse: np.ndarray, *,
                confidence: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
         """Refined unit normals (N, 3) float32 of the indexed points on the side of ``coarse``
-        ((N, 3) unit, their NGL normals), and a confidence (N,) float32 in [0, 1]: the cosine of
+        ((N, 3) unit, their NGL normals, which also guide the guided fits: the model was trained
+        on NGL's directions), and a confidence (N,) float32 in [0, 1]: the cosine of
         the angle the network predicts for its blend."""
         if len(index) < self.min_points:
             raise ValueError(f"points: GVO needs at least {self.min_points} points, got {len(index)}")

@@ -31,7 +31,7 @@ class NGLO_API GvoRefiner {
   std::size_t min_points() const;  // the smallest cloud it refines (the largest scale)
 
   // Unit normals (n x 3) of the indexed points on the side of `coarse` (n x 3 unit, their NGL
-  // normals) and, if not null, a confidence in [0, 1] per point (the cosine of the blend's
+  // normals, which also guide the guided fits; the model was trained on NGL's) and, if not null, a confidence in [0, 1] per point (the cosine of the blend's
   // predicted angle). Deterministic; safe from several threads.
   void refine(const KnnIndex& index, const float* coarse, float* normals, float* confidence) const;
 
