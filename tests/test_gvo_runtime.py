@@ -88,6 +88,27 @@ def test_refinement_is_not_worse_than_pca_on_a_noisy_sphere():
     assert refined <= pca
 
 
+def test_refinement_beats_pca_at_the_sharp_edges_of_a_cube():
+    # Fits across an edge tilt; the network's choice (small or guided fits there) must not.
+    rng = np.random.default_rng(3)
+    n = 20000
+    face, uv = rng.integers(0, 6, n), rng.uniform(-1, 1, (n, 2))
+    axis, sign = face // 2, np.where(face % 2 == 0, 1.0, -1.0)
+    pts, truth = np.zeros((n, 3)), np.zeros((n, 3))
+    for a in range(3):
+        m, (u, v) = axis == a, [d for d in range(3) if d != a]
+        pts[m, a], pts[m, u], pts[m, v], truth[m, a] = sign[m], uv[m, 0], uv[m, 1], sign[m]
+
+    def rmse(a):
+        cos = np.abs((a * truth).sum(1)).clip(0, 1)
+        return np.degrees(np.sqrt(np.mean(np.arccos(cos) ** 2)))
+
+    refined = nglo_rt.estimate(pts, num_threads=2)
+    assert rmse(refined) < min(rmse(nglo_rt.pca_normals(pts, k=k)) for k in (16, 32, 64, 128))
+    assert rmse(refined) < rmse(nglo_rt.estimate(pts, refine=False, num_threads=2))
+    assert np.mean((refined * truth).sum(1) > 0) > 0.99  # and outward
+
+
 def test_too_few_points_for_refinement_name_the_fallback():
     pts, _ = _sphere(100, 3)
     with pytest.raises(ValueError, match=r"at least 512 points.*refine=False"):
