@@ -30,7 +30,8 @@ void fit_candidate(const Moments& m, double radius, double r0, double plain_w0, 
   if (m.w0 > 0)
     for (int d = 0; d < 3; ++d) mean[d] = m.s1[d] / m.w0;
   for (int r = 0; r < 3; ++r)
-    for (int q = r; q < 3; ++q) c[r][q] = c[q][r] = m.w0 > 0 ? m.s2[r][q] / m.w0 - mean[r] * mean[q] : 0.0;
+    for (int q = r; q < 3; ++q)
+      c[r][q] = c[q][r] = m.w0 > 0 ? m.s2[r][q] / m.w0 - mean[r] * mean[q] : 0.0;
   double values[3];
   if (!detail::least_variance_axis(c, values, a)) {  // all neighbours coincide: no plane
     std::fill(f, f + kOwnFeatures, 0.0f);
@@ -41,7 +42,8 @@ void fit_candidate(const Moments& m, double radius, double r0, double plain_w0, 
     f[e] = static_cast<float>(0.5 * std::log(std::max(values[e], floor) / (radius * radius)));
   f[3] = static_cast<float>(std::log(radius / r0));
   f[4] = static_cast<float>(std::fabs(mean[0] * a[0] + mean[1] * a[1] + mean[2] * a[2]) / radius);
-  const double g = std::fabs(double(a[0]) * guide[0] + double(a[1]) * guide[1] + double(a[2]) * guide[2]);
+  const double g =
+      std::fabs(double(a[0]) * guide[0] + double(a[1]) * guide[1] + double(a[2]) * guide[2]);
   f[5] = static_cast<float>(std::log(std::max(1.0 - g, 1e-7)));
   f[6] = static_cast<float>(std::log(std::max(m.w0 / std::max(plain_w0, 1e-300), 1e-7)));
 }
@@ -49,12 +51,21 @@ void fit_candidate(const Moments& m, double radius, double r0, double plain_w0, 
 // Candidates of one neighbour row (self first, ascending distance): per scale a plain fit, the
 // scale's k nearest points under the weights (1 - (d / r)^2)^2, which fade the ball's rim in and
 // measured better than hard balls on held-out meshes, and a guided fit that also weights each
-// neighbour by (g_i . g_j)^4 (sign-free: NGL's inside-out patches must not change it). Coordinates are relative to the point (well conditioned far
-// from the origin).
+// neighbour by (g_i . g_j)^4 (sign-free: NGL's inside-out patches must not change it).
+// Coordinates are relative to the point (well conditioned far from the origin); offsets and
+// guide weights are computed once per neighbour, since the scales share their neighbours.
 void fit_row(const double* xyz, const float* guides, std::size_t i, const std::int64_t* nb,
              const float* dist, float* axes, float* features) {
+  constexpr std::size_t K = kScales[kScaleCount - 1];
   const double* o = xyz + 3 * i;
   const float* gi = guides + 3 * i;
+  double u[K][3], agree4[K];
+  for (std::size_t j = 0; j < K; ++j) {
+    for (int d = 0; d < 3; ++d) u[j][d] = xyz[3 * nb[j] + d] - o[d];
+    const float* gj = guides + 3 * nb[j];
+    const double a = std::fabs(double(gi[0]) * gj[0] + double(gi[1]) * gj[1] + double(gi[2]) * gj[2]);
+    agree4[j] = (a * a) * (a * a);
+  }
   const double r0 = std::max(double(dist[kScales[0] - 1]), 1e-300);
   for (std::size_t s = 0; s < kScaleCount; ++s) {
     const std::size_t k = kScales[s];
@@ -63,12 +74,8 @@ void fit_row(const double* xyz, const float* guides, std::size_t i, const std::i
     for (std::size_t j = 0; j < k; ++j) {
       const double q = double(dist[j]) / radius;
       const double w = (1.0 - q * q) * (1.0 - q * q);
-      const float* gj = guides + 3 * nb[j];
-      const double agree = std::fabs(double(gi[0]) * gj[0] + double(gi[1]) * gj[1] + double(gi[2]) * gj[2]);
-      double u[3];
-      for (int d = 0; d < 3; ++d) u[d] = xyz[3 * nb[j] + d] - o[d];
-      plain.add(w, u);
-      guided.add(w * (agree * agree) * (agree * agree), u);
+      plain.add(w, u[j]);
+      guided.add(w * agree4[j], u[j]);
     }
     const std::size_t t = kScaleCount + s;
     fit_candidate(plain, radius, r0, plain.w0, gi, axes + 3 * s, features + kScaleFeatures * s);
