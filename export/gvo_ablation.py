@@ -9,8 +9,9 @@ Rows: NGL's own normal (its multi-scale PCA rule, no network), the best single f
 no single setting reaches), the shipped design, and one change each: argmin of the predicted
 angles instead of the blend, fewer scales (largest 256 or 128 neighbours), no agreement
 features between candidates, no context (each candidate judged alone), the angle loss alone,
-and the candidate kinds alone (plain fits only: the design before guided fits; guided only). The guides are NGL's normal
-directions (its multi-scale PCA axis), as in training and at inference.
+and the candidate kinds alone (plain fits only: the design before guided fits; guided only).
+The guides are NGL's normal directions (its multi-scale PCA axis), as in training and at
+inference.
 """
 
 from __future__ import annotations
@@ -148,7 +149,8 @@ def main(argv=None) -> int:
     for label, v, b in rows:
         lines.append(f"| {label} | {v:.2f} | {np.mean([b[c] for c in cats]):.2f} | "
                      + " | ".join(f"{b[c]:.2f}" for c in cats) + " |")
-    lines.append(f"| best single fit (one scale, plain or guided) per category (oracle) |  | {np.mean(list(best_fixed.values())):.2f} | "
+    lines.append("| best single fit (one scale, plain or guided) per category (oracle) |  | "
+                 f"{np.mean(list(best_fixed.values())):.2f} | "
                  + " | ".join(f"{best_fixed[c]:.2f}" for c in cats) + " |")
     text = "\n".join(lines)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)

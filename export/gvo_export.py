@@ -3,8 +3,8 @@
     python -m export.gvo_export --weights export/runs/gvo/gvo.pt
 
 ``gvo.onnx``: features (P, C, F) -> predicted angles (P, C), blend weights (P, C) for C
-candidates; the feature standardisation is folded into it. Also writes ``gvo_card.json`` (the model card: shape, runtime
-settings and the training record) next to it.
+candidates; the feature standardisation is folded into it. Also writes ``gvo_card.json`` (the
+model card: shape, runtime settings and the training record) next to it.
 """
 
 from __future__ import annotations

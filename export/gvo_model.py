@@ -4,9 +4,9 @@ The candidates are the point's plane fits at the scales of ``nglo_rt._core.scale
 512 nearest points), plain and guided (neighbours weighted by how well their NGL normal agrees
 with the point's); each comes with rotation-, translation- and scale-invariant features (how
 flat the neighbourhood is at that scale, how far the point lies off its plane, how much the
-candidate disagrees with the NGL normal and with the others). The network predicts each candidate's unoriented angle to
-the true normal (the paper's angle head, over candidates chosen by geometry instead of at
-random) and turns the predictions into blend weights, softmax(-angle / temperature); the
+candidate disagrees with the NGL normal and with the others). The network predicts each
+candidate's unoriented angle to the true normal (the paper's angle head, over candidates
+chosen by geometry instead of at random) and turns the predictions into blend weights, softmax(-angle / temperature); the
 runtime's normal is the dominant axis of the weighted candidates (``_core.blend_axes``).
 """
 

@@ -140,4 +140,5 @@ def test_core_scales_match_the_shipped_card():
     card = load_card()
     assert card["shape"]["scales"] == _core.GVO_DEFAULTS["scales"]
     assert card["shape"]["features"] == _core.GVO_DEFAULTS["features"]
-    assert len(card["shape"]["scales"]) * (2 if card["shape"]["guided"] else 1) == _core.GVO_DEFAULTS["candidates"]
+    kinds = 2 if card["shape"]["guided"] else 1  # plain fits, and guided ones
+    assert len(card["shape"]["scales"]) * kinds == _core.GVO_DEFAULTS["candidates"]

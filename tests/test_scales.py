@@ -58,7 +58,8 @@ def test_fits_agree_with_brute_force_weighted_pca():
     axes, features = _core.scale_fits(_core.KnnIndex(pts), rows, guides, 2)
     assert CANDIDATES == 2 * len(SCALES)
     assert axes.shape == (4, CANDIDATES, 3)
-    assert features.shape == (4, CANDIDATES, _core.GVO_DEFAULTS["features"]) == (4, CANDIDATES, OWN + CANDIDATES - 1)
+    assert features.shape == (4, CANDIDATES, _core.GVO_DEFAULTS["features"])
+    assert _core.GVO_DEFAULTS["features"] == OWN + CANDIDATES - 1
     for j, i in enumerate(rows):
         a, f = _brute_force(pts, guides, i)
         np.testing.assert_allclose(np.abs((axes[j] * a).sum(1)), 1.0, atol=1e-5)
@@ -100,7 +101,8 @@ def test_fits_are_invariant_to_rotation_translation_and_scale():
     rows = np.arange(0, 3000, 37)
     guides = _guides(pts)
     a0, f0 = _core.scale_fits(_core.KnnIndex(pts), rows, guides, 1)
-    a1, f1 = _core.scale_fits(_core.KnnIndex(moved), rows, np.ascontiguousarray(guides @ q.T.astype(np.float32)), 1)
+    turned = np.ascontiguousarray(guides @ q.T.astype(np.float32))
+    a1, f1 = _core.scale_fits(_core.KnnIndex(moved), rows, turned, 1)
     np.testing.assert_allclose(f1[..., :5], f0[..., :5], atol=1e-3)
     np.testing.assert_allclose(f1[..., 6], f0[..., 6], atol=1e-3)
     np.testing.assert_allclose(np.abs((a1 * (a0 @ q.T)).sum(-1)), 1.0, atol=1e-4)

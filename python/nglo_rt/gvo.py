@@ -38,7 +38,8 @@ class GvoRefiner:
 
     For every point, the core fits planes to its 16 ... 512 nearest points, plain and guided by
     the NGL normals (``_core.scale_fits``); the network predicts each fit's angle to the true
-    normal and the refined normal is the blend of the fits those predictions favour. ``refine`` is safe to call from several threads.
+    normal and the refined normal is the blend of the fits those predictions favour. ``refine``
+    is safe to call from several threads.
     """
 
     def __init__(self, *, num_threads: int, model_dir: str | Path = MODELS_DIR):

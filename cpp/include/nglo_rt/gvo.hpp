@@ -19,7 +19,8 @@ struct NGLO_API GvoOptions {
 };
 
 // The GVO network scores each point's candidate normals, its plane fits at the scales of
-// scales.hpp (plain and guided by the NGL normals): a predicted unoriented angle per candidate, and from those the weights of a blend.
+// scales.hpp (plain and guided by the NGL normals): a predicted unoriented angle per candidate,
+// and from those the weights of a blend.
 class NGLO_API GvoRefiner {
  public:
   GvoRefiner(const GvoOptions& options, int num_threads);
@@ -31,8 +32,9 @@ class NGLO_API GvoRefiner {
   std::size_t min_points() const;  // the smallest cloud it refines (the largest scale)
 
   // Unit normals (n x 3) of the indexed points on the side of `coarse` (n x 3 unit, their NGL
-  // normals, which also guide the guided fits; the model was trained on NGL's) and, if not null, a confidence in [0, 1] per point (the cosine of the blend's
-  // predicted angle). Deterministic; safe from several threads.
+  // normals, which also guide the guided fits; the model was trained on NGL's) and, if not null,
+  // a confidence in [0, 1] per point (the cosine of the blend's predicted angle). Deterministic;
+  // safe from several threads.
   void refine(const KnnIndex& index, const float* coarse, float* normals, float* confidence) const;
 
   // The network, for tests: features (count x kCandidateCount x kScaleFeatures) -> predicted

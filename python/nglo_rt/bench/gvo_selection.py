@@ -57,7 +57,8 @@ def run(*, n_points: int = 100_000, threads: int = 2) -> str:
     n_clouds = len(SHAPES) * len(CATEGORIES)
     lines = [f"GVO selection on {n_clouds} clouds ({', '.join(SHAPES)} x {', '.join(CATEGORIES)}), "
              f"{n_points} points, 5000 evaluation points each, {threads} threads. Cost per 100k "
-             f"points: plane fits (6 scales x plain + guided) {np.mean(t_fit):.2f} s, network {np.mean(t_net):.2f} s, "
+             f"points: plane fits (6 scales x plain + guided) {np.mean(t_fit):.2f} s, "
+             f"network {np.mean(t_net):.2f} s, "
              f"blend {np.mean(t_blend):.3f} s.",
              "", "| selection | candidates | RMSE_U | RMSE_O |", "|---|---|---|---|"]
     for label, k in zip(labels, (4, _core.GVO_DEFAULTS["candidates"], _core.GVO_DEFAULTS["candidates"])):
