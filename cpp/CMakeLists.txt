@@ -34,7 +34,11 @@ configure_file(include/nglo_rt/version.hpp.in
 
 add_library(nglo_rt SHARED
   src/c_api.cpp
+  src/estimator.cpp
   src/knn.cpp
+  src/normalise.cpp
+  src/orient.cpp
+  src/thread_pool.cpp
   src/pca.cpp
   src/mlp.cpp
   src/ngl.cpp
@@ -80,7 +84,8 @@ install(TARGETS nglo_rt EXPORT nglo_rtTargets
   ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR}
   RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
 install(FILES include/nglo_rt/nglo_rt.h include/nglo_rt/export.h include/nglo_rt/knn.hpp include/nglo_rt/pca.hpp
-              include/nglo_rt/ngl.hpp include/nglo_rt/scales.hpp
+              include/nglo_rt/ngl.hpp include/nglo_rt/scales.hpp include/nglo_rt/estimator.hpp
+              include/nglo_rt/cancel.hpp
               ${CMAKE_CURRENT_BINARY_DIR}/generated/nglo_rt/version.hpp
         DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/nglo_rt)
 install(EXPORT nglo_rtTargets NAMESPACE nglo_rt:: DESTINATION ${NGLO_RT_CMAKE_DIR})

@@ -5,7 +5,7 @@
 #include <stdexcept>
 #include <string>
 
-#include "nglo_rt/gvo.hpp"
+#include "nglo_rt/estimator.hpp"
 #include "nglo_rt/knn.hpp"
 #include "nglo_rt/ngl.hpp"
 #include "nglo_rt/pca.hpp"
@@ -17,9 +17,8 @@ struct nglo_knn_index {
 };
 
 struct nglo_estimator {
-  int threads;
-  nglo::GvoRefiner gvo;
-  nglo_estimator(const nglo::GvoOptions& o, int t) : threads(nglo::resolve_threads(t)), gvo(o, threads) {}
+  nglo::Estimator impl;
+  explicit nglo_estimator(const nglo::EstimatorOptions& o) : impl(o) {}
 };
 
 namespace {
@@ -41,6 +40,8 @@ nglo_status guarded(F&& f) {
     g_last_error.clear();
     f();
     return NGLO_OK;
+  } catch (const nglo::Cancelled&) {
+    return fail(NGLO_CANCELLED, "cancelled");
   } catch (const std::invalid_argument& e) {
     return fail(NGLO_INVALID_ARGUMENT, e.what());
   } catch (const std::bad_alloc&) {
@@ -115,10 +116,12 @@ nglo_status nglo_pca_normals(const double* points, size_t n, size_t k, int num_t
 nglo_status nglo_ngl_normals(const double* points, size_t n, uint64_t seed, int num_threads,
                              float* normals) {
   return guarded([&] {
-    require(n >= 16, "NGL needs at least 16 points");
-    nglo::NglOptions o;
+    nglo::EstimatorOptions e;
+    e.refine = false;
+    e.num_threads = num_threads;
+    nglo::EstimateOptions o;
     o.seed = seed;
-    nglo::ngl_normals(points, n, o, num_threads, normals);
+    nglo::Estimator(e).estimate(points, n, o, normals);
   });
 }
 
@@ -128,23 +131,67 @@ nglo_status nglo_estimator_create(const char* model_dir, const char* onnxruntime
   return guarded([&] {
     require(out != nullptr, "out is a null pointer");
     require(model_dir != nullptr, "model_dir is a null pointer");
-    nglo::GvoOptions o;
+    nglo::EstimatorOptions o;
     o.model_dir = model_dir;
     o.onnxruntime_library = onnxruntime_library ? onnxruntime_library : "";
-    *out = new nglo_estimator(o, num_threads);
+    o.num_threads = num_threads;
+    *out = new nglo_estimator(o);
   });
 }
 
 void nglo_estimator_destroy(nglo_estimator* estimator) { delete estimator; }
 
-nglo_status nglo_estimate(const nglo_estimator* estimator, const double* points, size_t n,
-                          uint64_t seed, float* normals, float* confidence) {
+void nglo_estimate_options_init(nglo_estimate_options* options) {
+  if (options == nullptr) return;
+  *options = nglo_estimate_options{};
+  options->struct_size = sizeof(nglo_estimate_options);
+  options->orient = NGLO_ORIENT_AUTO;
+  options->direction[2] = 1.0;
+}
+
+nglo_status nglo_estimate_ex(const nglo_estimator* estimator, const double* points, size_t n,
+                             const nglo_estimate_options* options, float* normals,
+                             float* confidence, nglo_estimate_info* info) {
   return guarded([&] {
     require(estimator != nullptr, "estimator is a null pointer");
-    require(points != nullptr && normals != nullptr, "points or normals is a null pointer");
-    nglo::estimate_normals(points, n, nglo::NglOptions{}, estimator->gvo, seed, estimator->threads,
-                           normals, confidence);
+    nglo_estimate_options defaults;
+    nglo_estimate_options_init(&defaults);
+    const nglo_estimate_options& c = options ? *options : defaults;
+    require(c.struct_size == sizeof(nglo_estimate_options),
+            "options.struct_size is not sizeof(nglo_estimate_options): call "
+            "nglo_estimate_options_init first");
+    nglo::EstimateOptions o;
+    o.seed = c.seed;
+    switch (c.orient) {
+      case NGLO_ORIENT_AUTO: o.orient = nglo::Orient::Auto; break;
+      case NGLO_ORIENT_OUTWARD: o.orient = nglo::Orient::Outward; break;
+      case NGLO_ORIENT_DIRECTION: o.orient = nglo::Orient::Direction; break;
+      case NGLO_ORIENT_VIEWPOINT: o.orient = nglo::Orient::Viewpoint; break;
+      default: throw std::invalid_argument("options.orient is not an nglo_orient value");
+    }
+    for (int d = 0; d < 3; ++d) o.direction[d] = c.direction[d];
+    o.viewpoints = c.viewpoints;
+    o.viewpoint_count = c.viewpoint_count;
+    if (c.cancel != nullptr) {
+      const volatile int* flag = c.cancel;
+      o.interrupted = [flag] { return *flag != 0; };
+    }
+    const nglo::EstimateInfo r = estimator->impl.estimate(points, n, o, normals, confidence);
+    if (info != nullptr) {
+      info->side = nglo::side_rule_name(r.side);
+      info->closed = r.closed ? 1 : 0;
+      info->rays_decided = r.rays_decided;
+      info->turned = r.turned;
+    }
   });
+}
+
+nglo_status nglo_estimate(const nglo_estimator* estimator, const double* points, size_t n,
+                          uint64_t seed, float* normals, float* confidence) {
+  nglo_estimate_options o;
+  nglo_estimate_options_init(&o);
+  o.seed = seed;
+  return nglo_estimate_ex(estimator, points, n, &o, normals, confidence, nullptr);
 }
 
 }  // extern "C"

@@ -2,12 +2,14 @@
 
 #include <algorithm>
 #include <cmath>
+#include <fstream>
 #include <stdexcept>
 #include <string>
 #include <vector>
 
 #include "nglo_rt/scales.hpp"
 #include "ort_runtime.hpp"
+#include "thread_pool.hpp"
 
 namespace nglo {
 
@@ -27,8 +29,14 @@ GvoRefiner::GvoRefiner(const GvoOptions& options, int num_threads) : impl_(new I
   s.threads = resolve_threads(num_threads);
   if (options.chunk < 1) throw std::invalid_argument("chunk must be >= 1");
   if (options.model_dir.empty()) throw std::invalid_argument("GvoOptions.model_dir is empty");
+  const std::string model = options.model_dir + "/gvo.onnx";
+  if (!std::ifstream(model).good())
+    throw std::invalid_argument("no readable GVO model at '" + model + "'");
   const OrtApi& api = detail::ort_api(options.onnxruntime_library);
-  s.net = std::make_unique<detail::OrtModel>(api, options.model_dir + "/gvo.onnx", s.threads,
+  // onnxruntime gets no more threads than the machine has: more only cost memory, and a pool it
+  // can only partly create makes it wait forever.
+  const int ort_threads = std::min(s.threads, hardware_threads());
+  s.net = std::make_unique<detail::OrtModel>(api, model, ort_threads,
                                              std::vector<std::string>{"features"},
                                              std::vector<std::string>{"angles", "weights"});
   if (s.net->output_dim(0, 1) != std::int64_t(kCandidateCount))
@@ -64,6 +72,7 @@ void GvoRefiner::refine(const KnnIndex& index, const float* coarse, float* norma
   std::vector<float> axes(chunk * S * 3), features(chunk * S * kScaleFeatures), angles(chunk * S),
       weights(chunk * S), sides(chunk * 3), out(chunk * 3);
   for (std::size_t begin = 0; begin < n; begin += chunk) {
+    detail::check_interrupt();
     const std::size_t c = std::min(chunk, n - begin);
     for (std::size_t j = 0; j < c; ++j) {
       rows[j] = static_cast<std::int64_t>(order[begin + j]);
@@ -85,20 +94,6 @@ void GvoRefiner::refine(const KnnIndex& index, const float* coarse, float* norma
       confidence[rows[j]] = static_cast<float>(std::cos(std::fmin(std::fmax(a, 0.0), M_PI / 2)));
     }
   }
-}
-
-void estimate_normals(const double* points, std::size_t n, const NglOptions& ngl,
-                      const GvoRefiner& gvo, std::uint64_t seed, int num_threads, float* normals,
-                      float* confidence) {
-  if (n < gvo.min_points())  // fail before the NGL fit, not after it
-    throw std::invalid_argument("GVO needs at least " + std::to_string(gvo.min_points()) +
-                                " points, got " + std::to_string(n));
-  std::vector<float> coarse(3 * n);
-  NglOptions options = ngl;
-  options.seed = seed;
-  ngl_normals(points, n, options, num_threads, coarse.data());
-  KnnIndex index(points, n);
-  gvo.refine(index, coarse.data(), normals, confidence);
 }
 
 }  // namespace nglo

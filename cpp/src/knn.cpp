@@ -20,10 +20,16 @@
 
 namespace nglo {
 
-int resolve_threads(int requested) {
-  if (requested > 0) return requested;
+int hardware_threads() {
   const unsigned hw = std::thread::hardware_concurrency();
-  return hw == 0 ? 1 : static_cast<int>(hw);
+  return hw == 0 ? 1 : static_cast<int>(std::min<unsigned>(hw, kMaxThreads));
+}
+
+int resolve_threads(int requested) {
+  if (requested > kMaxThreads)
+    throw std::invalid_argument("num_threads must be at most " + std::to_string(kMaxThreads) +
+                                ", got " + std::to_string(requested));
+  return requested > 0 ? requested : hardware_threads();
 }
 
 namespace {

@@ -10,8 +10,10 @@
 #include <string>
 
 #include "mlp.hpp"
+#include "ngl_fit.hpp"
 #include "nglo_rt/knn.hpp"
 #include "nglo_rt/pca.hpp"
+#include "normalise.hpp"
 #include "parallel.hpp"
 #include "ray_parity.hpp"
 
@@ -192,7 +194,7 @@ void sigma_and_axes(const KnnIndex& index, const NglOptions& o, int threads,
 
 // The ray-parity check on the rows gathered from the kNN pass; returns how many normals turned.
 std::size_t parity_flip(const std::vector<float>& x, ParityRows& rows, double scale,
-                        float* normals, int threads) {
+                        float* normals, int threads, detail::ParityOutcome* outcome = nullptr) {
   const std::size_t n = x.size() / 3;
   auto median = [n](std::vector<float> v) {
     std::nth_element(v.begin(), v.begin() + n / 2, v.end());
@@ -207,7 +209,7 @@ std::size_t parity_flip(const std::vector<float>& x, ParityRows& rows, double sc
                                   median(rows.near_dist),
                                   median(rows.offset) * scale,
                                   median(rows.near_offset) * scale};
-  return detail::flip_inward_patches(in, normals, threads);
+  return detail::flip_inward_patches(in, normals, threads, outcome);
 }
 
 }  // namespace
@@ -219,12 +221,17 @@ std::size_t turn_inward_patches(const double* points, std::size_t n, int num_thr
     throw std::invalid_argument("the ray-parity check needs at least " +
                                 std::to_string(kSpacingNeighbour + 1) + " points");
   const int threads = resolve_threads(num_threads);
-  KnnIndex index(points, n);
+  const std::vector<double> scaled = detail::scaled_to_unit_extent(points, n);
+  KnnIndex index(scaled.data(), n);
   double scale = 1;
   const std::vector<float> x = normalised(index, &scale);
   ParityRows rows(n);
   const std::size_t k = std::min(n, kNoiseNeighbours + 1);
   const double* xyz = index.centred_points();
+  detail::ThreadPool pool(threads);
+  detail::RunContext context;
+  context.pool = &pool;
+  detail::RunScope scope(context);
   index.visit_self(k, threads, [&](std::size_t i, const std::int64_t* nb, const float* d) {
     rows.record(xyz, i, nb, d, k, normals + 3 * i);
   });
@@ -234,8 +241,22 @@ std::size_t turn_inward_patches(const double* points, std::size_t n, int num_thr
 NglReport ngl_normals(const double* points, std::size_t n, const NglOptions& o, int num_threads,
                       float* normals) {
   if (normals == nullptr) throw std::invalid_argument("normals is a null pointer");
+  check(o, n);
   const int threads = resolve_threads(num_threads);
-  KnnIndex index(points, n);
+  const std::vector<double> scaled = detail::scaled_to_unit_extent(points, n);
+  detail::ThreadPool pool(threads);
+  detail::RunContext context;
+  context.pool = &pool;
+  detail::RunScope scope(context);
+  const KnnIndex index(scaled.data(), n);
+  return detail::ngl_fit(index, o, threads, normals);
+}
+
+namespace detail {
+
+NglReport ngl_fit(const KnnIndex& index, const NglOptions& o, int threads, float* normals) {
+  if (normals == nullptr) throw std::invalid_argument("normals is a null pointer");
+  const std::size_t n = index.size();
   check(o, n);
   double scale = 1;
   const std::vector<float> x = normalised(index, &scale);
@@ -268,6 +289,7 @@ NglReport ngl_normals(const double* points, std::size_t n, const NglOptions& o, 
   NglReport report;
 
   for (int step = 0; step < o.steps; ++step) {
+    detail::check_interrupt();
     for (std::size_t j = 0; j < batch; ++j) {
       const std::size_t s = pick(rng);
       std::copy(&pool.q[3 * s], &pool.q[3 * s] + 3, &bq[3 * j]);
@@ -323,10 +345,17 @@ NglReport ngl_normals(const double* points, std::size_t n, const NglOptions& o, 
   report.outward_vote = report.flipped ? 1.0 - vote : vote;
   if (report.flipped)
     for (std::size_t i = 0; i < 3 * n; ++i) normals[i] = -normals[i];
-  if (o.ray_parity)
+  if (o.ray_parity) {
+    detail::ParityOutcome outcome;
     report.parity_flipped =
-        double(parity_flip(x, rows, scale, normals, threads)) / double(n);
+        double(parity_flip(x, rows, scale, normals, threads, &outcome)) / double(n);
+    report.parity_checked = outcome.checked;
+    report.parity_decided = outcome.decided;
+    report.closed = outcome.closed;
+  }
   return report;
 }
+
+}  // namespace detail
 
 }  // namespace nglo

@@ -327,13 +327,20 @@ std::size_t point_pass(const RayParityInput& in, float* normals, std::vector<sig
 
 }  // namespace
 
-std::size_t flip_inward_patches(const RayParityInput& in, float* normals, int num_threads) {
+std::size_t flip_inward_patches(const RayParityInput& in, float* normals, int num_threads,
+                                ParityOutcome* outcome) {
+  ParityOutcome none;
+  ParityOutcome& out = outcome != nullptr ? *outcome : none;
+  out = ParityOutcome{};
   // Noise beyond the sampling spacing makes the occupied shell porous and the parity a coin toss.
   if (in.n == 0 || in.noise >= kMaxNoisePerSpacing * in.spacing) return 0;
   const OccupancyGrid grid(in.x, normals, in.local_spacing, in.n, kCellPerSpacing * in.spacing);
   std::vector<signed char> vote = cast_votes(in, grid, normals, num_threads);
   const auto decided = in.n - static_cast<std::size_t>(std::count(vote.begin(), vote.end(), 0));
-  if (double(decided) < kMinDecided * double(in.n)) return 0;
+  out.checked = true;
+  out.decided = double(decided) / double(in.n);
+  if (out.decided < kMinDecided) return 0;
+  out.closed = true;
   // Repeated until a pass turns nothing: a part turned round can join a neighbouring patch and
   // so change the next pass's vote.
   std::vector<unsigned char> turned(in.n, 0);

@@ -32,6 +32,14 @@ struct RayParityInput {
 // fewer than 10 % of the rays decide is left as it is; clouds whose noise exceeds the point
 // spacing are not checked at all. Deterministic and independent of num_threads. Returns how many
 // normals changed side.
-std::size_t flip_inward_patches(const RayParityInput& in, float* normals, int num_threads);
+// What the check saw: whether it ran (not on clouds noisier than their spacing), the share of
+// rays that decided, and whether that share says the cloud has an inside (closed).
+struct ParityOutcome {
+  bool checked = false;
+  double decided = 0;
+  bool closed = false;
+};
+std::size_t flip_inward_patches(const RayParityInput& in, float* normals, int num_threads,
+                                ParityOutcome* outcome = nullptr);
 
 }  // namespace nglo::detail

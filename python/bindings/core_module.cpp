@@ -10,6 +10,7 @@
 #include <string>
 #include <vector>
 
+#include "nglo_rt/estimator.hpp"
 #include "nglo_rt/gvo.hpp"
 #include "nglo_rt/knn.hpp"
 #include "nglo_rt/nglo_rt.h"
@@ -62,6 +63,67 @@ py::tuple knn_into_arrays(std::size_t m, std::size_t k, Query&& query) {
     query(ip, dp);
   }
   return py::make_tuple(indices, distances);
+}
+
+nglo::Orient orient_of(const std::string& name) {
+  if (name == "auto") return nglo::Orient::Auto;
+  if (name == "outward") return nglo::Orient::Outward;
+  if (name == "direction") return nglo::Orient::Direction;
+  if (name == "viewpoint") return nglo::Orient::Viewpoint;
+  throw std::invalid_argument("orient must be auto, outward, direction or viewpoint, got " + name);
+}
+
+// Ctrl-C while C++ runs: the core polls this on the calling thread; Python's pending
+// KeyboardInterrupt (or other signal exception) is raised once the core has stopped.
+bool python_signal_pending() {
+  py::gil_scoped_acquire gil;
+  return PyErr_CheckSignals() != 0;
+}
+
+py::tuple estimate(const nglo::Estimator& self, const Points& points, std::uint64_t seed,
+                   const std::string& orient, const std::vector<double>& direction,
+                   py::object viewpoints, bool with_confidence) {
+  const std::size_t n = rows_of(points, "points");
+  nglo::EstimateOptions o;
+  o.seed = seed;
+  o.orient = orient_of(orient);
+  if (direction.size() != 3) throw std::invalid_argument("direction must have 3 components");
+  std::copy(direction.begin(), direction.end(), o.direction);
+  Points vp;
+  if (!viewpoints.is_none()) {
+    vp = viewpoints.cast<Points>();
+    o.viewpoints = vp.data();
+    o.viewpoint_count = rows_of(vp, "viewpoints");
+  }
+  o.interrupted = python_signal_pending;
+  const auto rows = static_cast<py::ssize_t>(n);
+  py::array_t<float> normals({rows, py::ssize_t{3}});
+  py::array_t<float> confidence(with_confidence ? rows : 0);
+  float* np_ = normals.mutable_data();
+  float* cp = with_confidence ? confidence.mutable_data() : nullptr;
+  const double* p = points.data();
+  nglo::EstimateInfo r;
+  try {
+    py::gil_scoped_release release;
+    r = self.estimate(p, n, o, np_, cp);
+  } catch (const nglo::Cancelled&) {
+    if (PyErr_Occurred()) throw py::error_already_set();
+    throw;
+  }
+  py::dict info;
+  info["side"] = nglo::side_rule_name(r.side);
+  info["closed"] = r.closed;
+  info["parity_checked"] = r.parity_checked;
+  info["rays_decided"] = r.rays_decided;
+  info["vertical_share"] = r.vertical_share;
+  info["turned"] = r.turned;
+  info["ngl_flipped"] = r.ngl.flipped;
+  info["outward_vote"] = r.ngl.outward_vote;
+  info["parity_flipped"] = r.ngl.parity_flipped;
+  info["first_loss"] = r.ngl.first_loss;
+  info["last_loss"] = r.ngl.last_loss;
+  py::object conf = with_confidence ? py::object(confidence) : py::object(py::none());
+  return py::make_tuple(normals, conf, info);
 }
 
 }  // namespace
@@ -184,6 +246,30 @@ PYBIND11_MODULE(_core, m) {
         return out;
       },
       py::arg("axes"), py::arg("weights"), py::arg("sides"));
+
+  m.attr("MAX_THREADS") = nglo::kMaxThreads;
+  m.def("hardware_threads", &nglo::hardware_threads);
+  py::register_exception<nglo::Cancelled>(m, "Cancelled", PyExc_RuntimeError);
+
+  py::class_<nglo::Estimator>(m, "Estimator")
+      .def(py::init([](const std::string& model_dir, const std::string& onnxruntime_library,
+                       int num_threads, bool refine) {
+             nglo::EstimatorOptions o;
+             o.model_dir = model_dir;
+             o.onnxruntime_library = onnxruntime_library;
+             o.num_threads = num_threads;
+             o.refine = refine;
+             py::gil_scoped_release release;
+             return std::make_unique<nglo::Estimator>(o);
+           }),
+           py::arg("model_dir"), py::arg("onnxruntime_library"), py::arg("num_threads"),
+           py::arg("refine"))
+      .def_property_readonly("num_threads", &nglo::Estimator::num_threads)
+      .def_property_readonly("refine", &nglo::Estimator::refine)
+      .def_property_readonly("min_points", &nglo::Estimator::min_points)
+      .def("estimate", &estimate, py::arg("points"), py::kw_only(), py::arg("seed"),
+           py::arg("orient"), py::arg("direction"), py::arg("viewpoints"),
+           py::arg("confidence"));
 
   py::class_<nglo::GvoRefiner>(m, "GvoRefiner")
       .def(py::init([](const std::string& model_dir, const std::string& onnxruntime_library,

@@ -50,8 +50,18 @@ def as_count(value: Any, name: str, *, low: int, high: int | None = None) -> int
     return v
 
 
+def as_bool(value: Any, name: str) -> bool:
+    """Return ``value`` if it is a bool (or numpy bool); anything else (``"no"``, 0) is refused."""
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    raise TypeError(f"{name} must be True or False, got {value!r}")
+
+
+MAX_THREADS = 256  # the C++ core's nglo::kMaxThreads
+
+
 def resolve_threads(num_threads: int | None) -> int:
-    """``None`` means every CPU this process may use; otherwise a positive int."""
+    """``None`` means every CPU this process may use; otherwise an int in [1, 256]."""
     if num_threads is None:
         import os
 
@@ -59,4 +69,4 @@ def resolve_threads(num_threads: int | None) -> int:
             return max(1, len(os.sched_getaffinity(0)))
         except AttributeError:  # not on Linux
             return max(1, os.cpu_count() or 1)
-    return as_count(num_threads, "num_threads", low=1)
+    return as_count(num_threads, "num_threads", low=1, high=MAX_THREADS)

@@ -1,117 +1,159 @@
-"""The one-call API and the reusable estimator: oriented normals for point clouds."""
+"""The one-call API and the reusable estimator: oriented normals for point clouds.
+
+Both are thin wrappers over the C++ ``nglo::Estimator`` (``_core.Estimator``), which runs the
+whole pipeline (NGL, the side rule, GVO) on one kd-tree and one thread pool.
+"""
 
 from __future__ import annotations
 
+import collections
 import threading
 from typing import Any, Iterable
 
 import numpy as np
 
 from . import _core
-from ._validate import as_count, as_points, resolve_threads
-from .ngl import MIN_POINTS, ngl_normals
+from ._validate import as_bool, as_count, as_points, resolve_threads
+from .orient import EstimateInfo, side_request
+
+MAX_SEED = 2**64 - 1
 
 
 class NormalEstimator:
-    """Loads the GVO model once and serves many clouds (NGL, then GVO on every point).
+    """The pipeline loaded once (the GVO model, worker threads) for many clouds.
 
-    Safe to call from several Python threads at once (the C++ core and onnxruntime sessions are
-    re-entrant and the estimator holds no per-call state); each call uses ``num_threads``.
+    Safe to call from several Python threads at once; each call uses ``num_threads``.
 
     Parameters
     ----------
     num_threads : int, optional
-        Threads for both the C++ core and onnxruntime; ``None`` uses every CPU available.
+        Threads for both the C++ core and onnxruntime (at most 256); ``None`` uses every CPU
+        available.
     seed : int
-        Seeds the NGL fit and the candidate sampler. Same seed, input and thread count give the
+        The default seed of :meth:`estimate`. The same seed, input and thread count give the
         same result.
     refine : bool
         ``True`` (default) adds GVO (the model is loaded here); ``False`` returns NGL's normals
-        alone, about twice as fast and less accurate (README, "GVO").
+        alone, about twice as fast and less accurate.
     """
 
     def __init__(self, *, num_threads: int | None = None, seed: int = 0, refine: bool = True):
         self.num_threads = resolve_threads(num_threads)
-        self.seed = as_count(seed, "seed", low=0, high=2**63 - 1)
-        self.refine = bool(refine)
-        self._refiner = None
+        self.seed = as_count(seed, "seed", low=0, high=MAX_SEED)
+        self.refine = as_bool(refine, "refine")
+        model_dir, library = "", ""
         if self.refine:
-            from .gvo import GvoRefiner
+            from .gvo import MODELS_DIR, check_card, onnxruntime_library
 
-            self._refiner = GvoRefiner(num_threads=self.num_threads)
+            check_card(MODELS_DIR)
+            model_dir, library = str(MODELS_DIR), str(onnxruntime_library())
+        self._core = _core.Estimator(model_dir, library, self.num_threads, self.refine)
+        self.min_points = int(self._core.min_points)
 
-    def estimate(self, points: Any, *, return_confidence: bool = False):
-        """Unit outward normals ``(N, 3)`` float32 for ``points`` ``(N, 3)`` (any real dtype), in
-        input order. With ``return_confidence``: ``(normals, confidence)``, confidence ``(N,)``
-        float32 in [0, 1] (the GVO head's own verdict on each normal; needs ``refine``)."""
-        if return_confidence and self._refiner is None:
+    def estimate(self, points: Any, *, orient: Any = "auto", viewpoint: Any = None,
+                 seed: int | None = None, return_confidence: bool = False,
+                 return_info: bool = False):
+        """Oriented unit normals ``(N, 3)`` float32 for ``points`` ``(N, 3)`` (any real dtype), in
+        input order.
+
+        ``orient``, ``viewpoint``: see :func:`estimate`. ``seed``: this call's seed (default:
+        the estimator's). With ``return_confidence`` also a confidence ``(N,)`` float32 in
+        [0, 1] (needs ``refine``); with ``return_info`` also an :class:`EstimateInfo`. The
+        result is ``normals`` alone or a tuple ``(normals[, confidence][, info])``.
+        """
+        return_confidence = as_bool(return_confidence, "return_confidence")
+        return_info = as_bool(return_info, "return_info")
+        if return_confidence and not self.refine:
             raise ValueError("return_confidence needs refine=True (confidence comes from GVO)")
+        seed = self.seed if seed is None else as_count(seed, "seed", low=0, high=MAX_SEED)
         pts = as_points(points, "points")
-        min_points = max(MIN_POINTS, self._refiner.min_points if self._refiner else 0)
-        if pts.shape[0] < min_points:
-            hint = " (refine=False needs only %d)" % MIN_POINTS if self._refiner else ""
+        if pts.shape[0] < self.min_points:
+            hint = " (refine=False needs only 16)" if self.refine else ""
             raise ValueError(
-                f"points: at least {min_points} points are needed, got {pts.shape[0]}{hint}")
-        coarse, _ = ngl_normals(pts, num_threads=self.num_threads, seed=self.seed)
-        if self._refiner is None:
-            return coarse
-        index = _core.KnnIndex(pts)
-        normals, confidence = self._refiner.refine(index, coarse, confidence=return_confidence)
-        return (normals, confidence) if return_confidence else normals
+                f"points: at least {self.min_points} points are needed, got {pts.shape[0]}{hint}")
+        mode, direction, viewpoints = side_request(orient, viewpoint, pts.shape[0])
+        normals, confidence, info = self._core.estimate(
+            pts, seed=seed, orient=mode, direction=list(direction), viewpoints=viewpoints,
+            confidence=return_confidence)
+        out = (normals,) + ((confidence,) if return_confidence else ())
+        out += (EstimateInfo.from_core(info),) if return_info else ()
+        return out[0] if len(out) == 1 else out
 
-    def estimate_many(self, clouds: Iterable[Any]) -> list[np.ndarray]:
-        """``estimate`` for each cloud of an iterable, in order."""
-        return [self.estimate(c) for c in clouds]
+    def estimate_many(self, clouds: Iterable[Any], **options) -> list:
+        """:meth:`estimate` (with the same keyword options) for each cloud of an iterable, in
+        order."""
+        return [self.estimate(c, **options) for c in clouds]
 
 
-_cache: dict[tuple[int, int, bool], NormalEstimator] = {}
+# estimate() keeps a few loaded pipelines, by thread count and refine (the seed is per call).
+_CACHE_SIZE = 4
+_cache: collections.OrderedDict[tuple[int, bool], NormalEstimator] = collections.OrderedDict()
 _cache_lock = threading.Lock()
 
 
-def _estimator(num_threads: int | None, seed: int, refine: bool) -> NormalEstimator:
-    key = (resolve_threads(num_threads), as_count(seed, "seed", low=0, high=2**63 - 1), bool(refine))
+def _estimator(num_threads: int, refine: bool) -> NormalEstimator:
+    key = (num_threads, refine)
     with _cache_lock:
         est = _cache.get(key)
         if est is None:
-            est = _cache[key] = NormalEstimator(num_threads=key[0], seed=key[1], refine=key[2])
+            est = _cache[key] = NormalEstimator(num_threads=num_threads, refine=refine)
+            while len(_cache) > _CACHE_SIZE:
+                _cache.popitem(last=False)
+        _cache.move_to_end(key)
         return est
 
 
 def estimate(
     points: Any,
     *,
+    orient: Any = "auto",
+    viewpoint: Any = None,
     refine: bool = True,
     num_threads: int | None = None,
     seed: int = 0,
     return_confidence: bool = False,
+    return_info: bool = False,
 ):
-    """Oriented, outward-facing unit normals for every point.
+    """Oriented unit normals for every point.
 
     Parameters
     ----------
     points : array_like, shape (N, 3), any real dtype
-        The cloud (N >= 512 with ``refine``, else N >= 16). Handled in float64 and normalised
-        internally, so units and large coordinate offsets do not matter.
+        The cloud (N >= 512 with ``refine``, else N >= 16). Scaled internally in float64, so
+        units and coordinate offsets do not matter.
+    orient : {"auto", "outward", "up"} or array_like of 3 floats
+        The side of the normals. ``"auto"`` (default): closed clouds face outward; open
+        terrain-like sheets (most normals within 30 degrees of z) face up; other open surfaces
+        face the side they bulge to (a single scan of an object: towards the scanner).
+        ``"outward"``: away from the inside of a closed surface. ``"up"`` or a direction: every
+        normal that is not seen at a grazing angle faces that way (terrain: ``"up"`` = +z).
+    viewpoint : array_like, shape (3,) or (N, 3), optional
+        The sensor position, or one per point, in the cloud's units: each normal faces its
+        sensor (normals seen at grazing angles keep the consistent field's side). Replaces
+        ``orient``.
     refine : bool
-        ``True`` (default): NGL's normals refined by GVO on every point (each point's plane fit
-        scale chosen by the network), keeping NGL's orientation. ``False``: NGL's normals alone,
-        about twice as fast, less accurate (README, "GVO").
+        ``True`` (default): NGL's normals refined by GVO on every point. ``False``: NGL alone,
+        about twice as fast, less accurate.
     num_threads : int, optional
-        Threads for the C++ core and onnxruntime; ``None`` uses every CPU available.
+        Threads for the C++ core and onnxruntime (1 ... 256); ``None`` uses every CPU available.
     seed : int
-        Seeds the fit and the candidate sampler. The same seed, input and thread count give the
-        same result.
-
+        Seeds the fit. The same seed, input and thread count give the same result.
     return_confidence : bool
         Also return a per-point confidence (needs ``refine``).
+    return_info : bool
+        Also return an :class:`EstimateInfo` saying which side rule was applied.
 
     Returns
     -------
     ndarray, shape (N, 3), float32
-        Unit normals in input order; with ``return_confidence`` a tuple ``(normals,
-        confidence)``, confidence of shape (N,), float32 in [0, 1], higher = more likely right.
+        Unit normals in input order; with ``return_confidence`` and/or ``return_info`` a tuple
+        ``(normals[, confidence][, info])``, confidence of shape (N,), float32 in [0, 1].
 
-    The model is loaded once per (num_threads, seed, refine) and reused; for many clouds,
-    :class:`NormalEstimator` makes that explicit.
+    A few loaded pipelines are kept between calls (by ``num_threads`` and ``refine``); for many
+    clouds, :class:`NormalEstimator` makes that explicit. Ctrl-C stops a running call within a
+    fraction of a second (KeyboardInterrupt).
     """
-    return _estimator(num_threads, seed, refine).estimate(points, return_confidence=return_confidence)
+    pts = as_points(points, "points")  # bad input fails before any pipeline is loaded
+    est = _estimator(resolve_threads(num_threads), as_bool(refine, "refine"))
+    return est.estimate(pts, orient=orient, viewpoint=viewpoint, seed=seed,
+                        return_confidence=return_confidence, return_info=return_info)

@@ -33,6 +33,17 @@ def onnxruntime_library() -> Path:
     return libs[0]
 
 
+def check_card(model_dir: str | Path = MODELS_DIR) -> dict:
+    """The model card, checked against the core: it fits the scales and features the model scores."""
+    card = load_card(model_dir)
+    shape = card["shape"]
+    core = {"scales": _core.GVO_DEFAULTS["scales"], "features": _core.GVO_DEFAULTS["features"]}
+    for key, want in core.items():
+        if shape.get(key) != want:
+            raise ValueError(f"model card {key} {shape.get(key)} differ from the core's {want}")
+    return card
+
+
 class GvoRefiner:
     """The GVO model loaded once (one onnxruntime session in the C++ core).
 
@@ -43,12 +54,7 @@ class GvoRefiner:
     """
 
     def __init__(self, *, num_threads: int, model_dir: str | Path = MODELS_DIR):
-        card = load_card(model_dir)
-        shape = card["shape"]
-        core = {"scales": _core.GVO_DEFAULTS["scales"], "features": _core.GVO_DEFAULTS["features"]}
-        for key, want in core.items():  # the core fits what the model scores
-            if shape.get(key) != want:
-                raise ValueError(f"model card {key} {shape.get(key)} differ from the core's {want}")
+        check_card(model_dir)
         self.num_threads = num_threads
         self._core = _core.GvoRefiner(str(Path(model_dir)), str(onnxruntime_library()), num_threads)
         self.min_points = int(self._core.min_points)

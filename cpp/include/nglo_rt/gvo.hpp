@@ -1,4 +1,4 @@
-// GVO refinement and the whole pipeline (NGL, then GVO on every point), run by onnxruntime.
+// GVO refinement (the pipeline is nglo::Estimator, estimator.hpp), run by onnxruntime.
 #pragma once
 
 #include <cstddef>
@@ -45,10 +45,5 @@ class NGLO_API GvoRefiner {
   struct Impl;
   std::unique_ptr<Impl> impl_;
 };
-
-// NGL then GVO: oriented unit normals (n x 3) and, if not null, confidence (n) for n points.
-NGLO_API void estimate_normals(const double* points, std::size_t n, const NglOptions& ngl,
-                               const GvoRefiner& gvo, std::uint64_t seed, int num_threads,
-                               float* normals, float* confidence);
 
 }  // namespace nglo

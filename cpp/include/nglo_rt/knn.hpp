@@ -10,8 +10,15 @@
 
 namespace nglo {
 
+// The most threads any call accepts (more is refused with std::invalid_argument).
+constexpr int kMaxThreads = 256;
+
 // Number of worker threads to use: `requested` if positive, else the hardware concurrency.
+// Throws std::invalid_argument above kMaxThreads.
 NGLO_API int resolve_threads(int requested);
+
+// The hardware threads of this machine (at least 1).
+NGLO_API int hardware_threads();
 
 // A kd-tree over a copy of `points` (n x 3, row-major, float64).
 //

@@ -19,8 +19,13 @@ typedef enum nglo_status {
   NGLO_OK = 0,
   NGLO_INVALID_ARGUMENT = 1, /* bad shape, value, or null pointer */
   NGLO_OUT_OF_MEMORY = 2,
-  NGLO_INTERNAL_ERROR = 3
+  NGLO_INTERNAL_ERROR = 3,
+  NGLO_CANCELLED = 4 /* nglo_estimate_options.cancel was set during the call */
 } nglo_status;
+
+/* Thread counts: num_threads <= 0 means all hardware threads; above NGLO_MAX_THREADS a call
+ * fails with NGLO_INVALID_ARGUMENT. */
+#define NGLO_MAX_THREADS 256
 
 /* Library version, e.g. "0.1.0"; the same string as the Python package's __version__. */
 NGLO_API const char* nglo_version(void);
@@ -58,30 +63,68 @@ NGLO_API nglo_status nglo_knn(const double* points, size_t n, const double* quer
 NGLO_API nglo_status nglo_pca_normals(const double* points, size_t n, size_t k, int num_threads,
                                       float* normals);
 
-/* Oriented, outward unit normals (n x 3 float32) from NGL with the default settings (the same
- * as Python's nglo_rt.estimate(points, refine=False, seed=seed)); n >= 16. */
+/* Oriented unit normals (n x 3 float32) from NGL alone with the default settings and side rule
+ * (the same as Python's nglo_rt.estimate(points, refine=False, seed=seed)); n >= 16. */
 NGLO_API nglo_status nglo_ngl_normals(const double* points, size_t n, uint64_t seed,
                                       int num_threads, float* normals);
 
-/* The whole pipeline (NGL, then GVO on every point): a loaded model, reusable and safe to use
- * from several threads at once. */
+/* The whole pipeline (NGL, the side rule, then GVO on every point): a loaded model, reusable
+ * and safe to use from several threads at once. It keeps its worker threads between calls. */
 typedef struct nglo_estimator nglo_estimator;
 
 /* Loads the GVO model from model_dir (the Python package's models/ folder: `nglo-rt
  * --model-dir` prints it) with onnxruntime from onnxruntime_library (a path to
  * libonnxruntime.so, e.g. the onnxruntime wheel's, printed by `nglo-rt --onnxruntime-library`;
- * NULL or "" = the dynamic loader's search path). num_threads <= 0: all hardware threads; it
- * drives both nglo_rt's threads and onnxruntime's. *out receives the handle (NULL on failure). */
+ * NULL or "" = the dynamic loader's search path). num_threads drives both nglo_rt's threads and
+ * onnxruntime's (which gets at most the hardware threads). *out receives the handle (NULL on
+ * failure); a missing model is NGLO_INVALID_ARGUMENT. */
 NGLO_API nglo_status nglo_estimator_create(const char* model_dir, const char* onnxruntime_library,
                                            int num_threads, nglo_estimator** out);
 
 /* Frees an estimator; NULL is ignored. */
 NGLO_API void nglo_estimator_destroy(nglo_estimator* estimator);
 
-/* Oriented, outward unit normals (n x 3 float32) for n >= 512 points (n x 3 float64), and if
- * confidence is not NULL a per-point confidence in [0, 1] (n float32). The same result as
- * Python's nglo_rt.estimate(points, refine=True, seed=seed, num_threads=...) with the same
- * thread count. */
+/* How the side of the normals is chosen (Python's orient=/viewpoint=). */
+typedef enum nglo_orient {
+  NGLO_ORIENT_AUTO = 0,      /* closed clouds outward; open terrain-like sheets up (+z); other
+                                open surfaces towards the side they bulge to */
+  NGLO_ORIENT_OUTWARD = 1,   /* closed surfaces: away from the inside */
+  NGLO_ORIENT_DIRECTION = 2, /* towards direction[] (up: 0, 0, 1) */
+  NGLO_ORIENT_VIEWPOINT = 3  /* towards the sensor: viewpoints (1 or n positions, x y z) */
+} nglo_orient;
+
+typedef struct nglo_estimate_options {
+  size_t struct_size;         /* sizeof(nglo_estimate_options): nglo_estimate_options_init sets it */
+  uint64_t seed;              /* 0 by default; the same seed and thread count give the same bits */
+  nglo_orient orient;         /* NGLO_ORIENT_AUTO by default */
+  double direction[3];        /* NGLO_ORIENT_DIRECTION: a non-zero vector; default 0, 0, 1 */
+  const double* viewpoints;   /* NGLO_ORIENT_VIEWPOINT: viewpoint_count x 3 float64 */
+  size_t viewpoint_count;     /* 1 (one sensor) or n (one per point) */
+  const volatile int* cancel; /* optional: another thread (or a signal handler) sets *cancel to
+                                 non-zero to end the call early with NGLO_CANCELLED (within a
+                                 few milliseconds) */
+} nglo_estimate_options;
+
+/* Fills *options with the defaults (always call it first: later versions may add fields). */
+NGLO_API void nglo_estimate_options_init(nglo_estimate_options* options);
+
+/* What the side rule decided for one call. */
+typedef struct nglo_estimate_info {
+  const char* side;    /* "outward", "up", "bulge", "direction" or "viewpoint" (static) */
+  int closed;          /* 1 if the ray check found an inside */
+  double rays_decided; /* share of the ray check's rays that decided a side */
+  double turned;       /* share of normals the side rule turned round one by one */
+} nglo_estimate_info;
+
+/* Oriented unit normals (n x 3 float32) for n >= 512 points (n x 3 float64), in input order,
+ * and if confidence is not NULL a per-point confidence in [0, 1] (n float32). options may be
+ * NULL (the defaults), info may be NULL. The same result as Python's nglo_rt.estimate(points,
+ * seed=..., num_threads=...) with the same options and thread count. */
+NGLO_API nglo_status nglo_estimate_ex(const nglo_estimator* estimator, const double* points,
+                                      size_t n, const nglo_estimate_options* options,
+                                      float* normals, float* confidence, nglo_estimate_info* info);
+
+/* nglo_estimate_ex with the default options and the given seed. */
 NGLO_API nglo_status nglo_estimate(const nglo_estimator* estimator, const double* points, size_t n,
                                    uint64_t seed, float* normals, float* confidence);
 

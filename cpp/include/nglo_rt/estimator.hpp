@@ -1,0 +1,87 @@
+// The whole pipeline behind one object: NGL (oriented field), the side rule, then GVO on every
+// point, sharing one kd-tree, one thread pool and one onnxruntime session.
+#pragma once
+
+#include <cstddef>
+#include <cstdint>
+#include <functional>
+#include <memory>
+#include <string>
+
+#include "nglo_rt/cancel.hpp"
+#include "nglo_rt/export.h"
+#include "nglo_rt/ngl.hpp"
+
+namespace nglo {
+
+struct NGLO_API EstimatorOptions {
+  std::string model_dir;            // holds gvo.onnx (needed when refine)
+  std::string onnxruntime_library;  // path of libonnxruntime.so; "" = the loader's search path
+  int num_threads = 0;              // <= 0: all hardware threads; at most kMaxThreads
+  bool refine = true;               // false: NGL's normals alone (no model is loaded)
+  NglOptions ngl;                   // its seed is ignored: each call brings its own
+};
+
+// How the side of the normals is chosen.
+enum class Orient {
+  Auto,       // closed clouds outward; open ones by the documented rule (see EstimateInfo)
+  Outward,    // closed surfaces: away from the enclosed inside
+  Direction,  // towards EstimateOptions::direction (terrain: (0, 0, 1), "up")
+  Viewpoint,  // towards the sensor: one position for all points, or one per point
+};
+
+struct NGLO_API EstimateOptions {
+  std::uint64_t seed = 0;
+  Orient orient = Orient::Auto;
+  double direction[3] = {0, 0, 1};    // Orient::Direction: any non-zero vector
+  const double* viewpoints = nullptr;  // Orient::Viewpoint: 1 x 3 or n x 3, the cloud's units
+  std::size_t viewpoint_count = 0;     // 1 or n
+  // Polled on the calling thread every few milliseconds; returning true ends the call with
+  // nglo::Cancelled.
+  std::function<bool()> interrupted;
+};
+
+// What the side rule decided.
+enum class SideRule {
+  Outward,    // closed (or too noisy to tell): extreme points face away, rays checked thin parts
+  Up,         // an open, terrain-like sheet: towards +z
+  Bulge,      // an open surface of an object: towards the side it bulges to (convex side)
+  Direction,  // as asked
+  Viewpoint,  // as asked
+};
+
+struct NGLO_API EstimateInfo {
+  SideRule side = SideRule::Outward;
+  bool closed = false;            // the ray check found an inside
+  bool parity_checked = false;    // the ray check ran (not on clouds noisier than their spacing)
+  double rays_decided = 0;        // share of rays whose parity decided (closed: >= 0.1)
+  double vertical_share = 0;      // share of normals within 30 deg of the z axis
+  double turned = 0;              // share of normals the side rule turned round point by point
+  NglReport ngl;
+};
+
+NGLO_API const char* side_rule_name(SideRule rule);
+
+class NGLO_API Estimator {
+ public:
+  explicit Estimator(const EstimatorOptions& options);
+  ~Estimator();
+  Estimator(const Estimator&) = delete;
+  Estimator& operator=(const Estimator&) = delete;
+
+  int num_threads() const;
+  bool refine() const;
+  std::size_t min_points() const;  // 512 with refine, else 16
+
+  // Oriented unit normals (n x 3 float32) of n points (n x 3 float64) in input order and, if not
+  // null, a confidence in [0, 1] per point (needs refine). Deterministic for a given seed and
+  // thread count; safe to call from several threads at once.
+  EstimateInfo estimate(const double* points, std::size_t n, const EstimateOptions& options,
+                        float* normals, float* confidence = nullptr) const;
+
+ private:
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
+
+}  // namespace nglo

@@ -1,0 +1,42 @@
+#include "normalise.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <stdexcept>
+#include <string>
+
+namespace nglo::detail {
+
+std::vector<double> scaled_to_unit_extent(const double* points, std::size_t n) {
+  if (points == nullptr) throw std::invalid_argument("points is a null pointer");
+  if (n == 0) throw std::invalid_argument("points is empty");
+  double lo[3], hi[3];
+  for (int d = 0; d < 3; ++d) lo[d] = hi[d] = points[d];
+  for (std::size_t i = 0; i < 3 * n; ++i) {
+    if (!std::isfinite(points[i]))
+      throw std::invalid_argument("points contain a non-finite value at row " +
+                                  std::to_string(i / 3));
+    lo[i % 3] = std::min(lo[i % 3], points[i]);
+    hi[i % 3] = std::max(hi[i % 3], points[i]);
+  }
+  double extent = 0;
+  for (int d = 0; d < 3; ++d) extent = std::max(extent, hi[d] - lo[d]);
+  if (!std::isfinite(extent))
+    throw std::invalid_argument("points span more than the float64 range (extent overflows)");
+  if (extent == 0) throw std::invalid_argument("all points coincide: normals are undefined");
+  const int e = std::ilogb(extent);  // extent * 2^-e in [1, 2)
+  std::vector<double> out(3 * n);
+  bool overflow = false;
+  for (std::size_t i = 0; i < 3 * n; ++i) {
+    out[i] = std::ldexp(points[i], -e);
+    overflow |= !std::isfinite(out[i]);
+  }
+  if (overflow) {  // a tiny cloud far from the origin: centre it first (differences are exact)
+    double c[3];
+    for (int d = 0; d < 3; ++d) c[d] = lo[d] + 0.5 * (hi[d] - lo[d]);
+    for (std::size_t i = 0; i < 3 * n; ++i) out[i] = std::ldexp(points[i] - c[i % 3], -e);
+  }
+  return out;
+}
+
+}  // namespace nglo::detail

@@ -1,0 +1,26 @@
+// The side rules the pipeline applies to its consistently oriented normals (nglo::Orient).
+#pragma once
+
+#include <cstddef>
+
+#include "nglo_rt/estimator.hpp"
+
+namespace nglo::detail {
+
+// Turns normals (n x 3 unit) of points (n x 3 float64, the caller's coordinates) to the side
+// `options.orient` asks for; records the rule used in info.side, info.vertical_share and
+// info.turned. info.closed / info.parity_checked must already hold NGL's ray-check outcome.
+// Orient::Outward and closed clouds under Orient::Auto keep NGL's outward side. Direction and
+// viewpoint: the whole field is first turned so that most normals face the target, then each
+// normal facing away from it by more than kGrazing (as a cosine) is turned round; normals seen
+// at grazing angles keep the field's side.
+void apply_side_rule(const double* points, std::size_t n, const EstimateOptions& options,
+                     float* normals, EstimateInfo& info);
+
+// Normals within this cosine of perpendicular to their target keep the field's side.
+constexpr double kGrazing = 0.1;
+// Auto: an open cloud with at least this share of normals within 30 deg of the z axis is a
+// terrain-like sheet and faces up.
+constexpr double kTerrainShare = 0.5;
+
+}  // namespace nglo::detail
