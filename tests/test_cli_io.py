@@ -414,7 +414,7 @@ def test_bad_input_is_one_line_and_leaves_no_output(tmp_path, capsys, case):
 @pytest.mark.parametrize("args,code,message", [
     (["in.xyz", "-o", "out.bar"], 1, "unknown point-cloud format '.bar'"),
     (["in.xyz", "-o", "nodir/out.ply"], 1, "the output directory does not exist"),
-    (["in.xyz", "-o", "out.ply", "--threads", "0"], 1, "num_threads must be >= 1"),
+    (["in.xyz", "-o", "out.ply", "--threads", "0"], 1, "num_threads must be"),
     (["in.xyz", "-o", "out.ply", "--threads", "two"], 2, "invalid int value: 'two'"),
     (["in.xyz"], 2, "the following arguments are required: -o/--output"),
     (["in.xyz", "-o", "out.ply", "--confidence", "--no-refine"], 2, "drop --no-refine"),

@@ -2,7 +2,9 @@
 
 Reads PLY, XYZ/TXT/CSV, NPY or LAS/LAZ, writes the same kinds with ``nx ny nz`` (and optionally
 ``confidence``) added to the input's per-point attributes. Errors are one ``nglo-rt: error:``
-line on stderr and a non-zero exit status; the output is replaced only once fully written.
+line on stderr and a non-zero exit status; the output is replaced only once fully written. The
+output may not be the input file, nor a write-protected file; a symbolic link is written through.
+LAS/LAZ to LAS/LAZ keeps the input's header, VLRs and EVLRs. See docs/cli.md.
 """
 
 from __future__ import annotations
@@ -36,7 +38,9 @@ def _parser() -> argparse.ArgumentParser:
         prog=PROG,
         description="Estimate oriented unit normals for a point cloud file and write them out.",
         epilog="Formats (from the extension): .ply .xyz .txt .csv .npy, and .las .laz with the "
-               "optional laspy package. Other per-point attributes are kept.",
+               "optional laspy package. Other per-point attributes are kept, and LAS/LAZ to "
+               "LAS/LAZ keeps the header, VLRs and EVLRs. OUT may not be IN nor a write-protected "
+               "file; a symbolic link OUT is written through.",
     )
     p.add_argument("input", metavar="IN", help="input point cloud")
     p.add_argument("-o", "--output", metavar="OUT", required=True,
@@ -106,7 +110,8 @@ def _estimate(args: argparse.Namespace, points: np.ndarray) -> tuple[np.ndarray,
 
 def _run(args: argparse.Namespace, progress: Progress) -> None:
     fileio.format_of(args.input)  # unknown formats fail before any work
-    fileio.check_writable(args.output)
+    # The input is never overwritten, nor a write-protected file: checked before reading.
+    fileio.check_writable(args.output, source=args.input)
     if args.ascii and fileio.format_of(args.output) != "ply":
         progress.note("--ascii only applies to .ply output; ignored")
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import os
 import re
+import stat
 import tempfile
 import warnings
 from dataclasses import dataclass, field
@@ -65,38 +66,90 @@ def format_of(path: str | os.PathLike) -> str:
     return FORMATS[ext]
 
 
-def check_writable(path: str | os.PathLike) -> None:
-    """Fail early (before any long work) if ``path`` cannot be written: unknown extension, missing
-    directory, or LAS/LAZ without laspy."""
+def check_writable(path: str | os.PathLike, *, source: str | os.PathLike | None = None) -> None:
+    """Fail early (before any long work) if ``path`` cannot or must not be written: unknown
+    extension, missing directory, the input file itself (``source``), a write-protected file, a
+    dangling symbolic link, or LAS/LAZ without laspy."""
     fmt = format_of(path)
-    path = Path(path)
-    if path.is_dir():
-        raise _fail(path, "is a directory")
-    if not path.resolve().parent.is_dir():
-        raise _fail(path, "the output directory does not exist")
+    target = _write_target(Path(path))
+    if source is not None and _same_file(target, Path(source)):
+        raise _fail(path, f"is the same file as the input {source}; the input is never "
+                          "overwritten: write the output to another path")
     if fmt == "las":
-        _laspy(path, "writing")
+        _laspy(Path(path), "writing")
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    """Whether two paths name one file: the same resolved path, or (hard links, bind mounts)
+    the same device and inode."""
+    if a.resolve() == b.resolve():
+        return True
+    try:
+        return os.path.samefile(a, b)
+    except OSError:  # one of them does not exist (yet)
+        return False
+
+
+def _write_target(path: Path) -> Path:
+    """The file a write to ``path`` replaces: a symbolic link is written through (the file it
+    points to is replaced, the link stays), like ``cp``. Refuses what ``cp`` without ``-f``
+    would not overwrite: a write-protected file, a dangling link; and directories."""
+    target = Path(os.path.realpath(path))
+    if path.is_symlink() and not target.exists():
+        raise _fail(path, f"is a symbolic link to {target}, which does not exist; not writing "
+                          "through a dangling link")
+    if target.is_dir():
+        raise _fail(path, "is a directory")
+    if not target.parent.is_dir():
+        raise _fail(path, "the output directory does not exist")
+    if target.exists() and _write_protected(target):
+        mode = stat.S_IMODE(target.stat().st_mode)
+        raise _fail(path, f"is write-protected (mode {mode:04o}); not replacing it (make it "
+                          "writable or remove it first)")
+    return target
+
+
+def _write_protected(path: Path) -> bool:
+    # root passes os.access whatever the mode, so a file without any write bit counts too
+    return not os.access(path, os.W_OK) or not path.stat().st_mode & 0o222
 
 
 def read_cloud(path: str | os.PathLike) -> PointCloud:
-    """Read a cloud; the format comes from the extension. Raises CloudFileError or OSError."""
+    """Read a cloud; the format comes from the extension. Raises CloudFileError (naming the file)
+    for every problem, including the operating system's (missing file, I/O error)."""
     readers = {"ply": _read_ply, "xyz": _read_text, "npy": _read_npy, "las": _read_las}
     reader = readers[format_of(path)]
-    if os.path.isdir(path):
-        raise _fail(path, "is a directory")
-    return reader(Path(path))
+    path = Path(path)
+    try:
+        mode = os.stat(path).st_mode
+        if stat.S_ISDIR(mode):
+            raise _fail(path, "is a directory")
+        if not stat.S_ISREG(mode):  # a device or pipe has no size to check counts against
+            raise _fail(path, f"is not a regular file (it is {_file_kind(mode)})")
+        return reader(path)
+    except OSError as exc:
+        raise _fail(path, exc.strerror or _first_line(exc)) from None
+
+
+def _file_kind(mode: int) -> str:
+    kinds = [(stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
+             (stat.S_ISFIFO, "a pipe"), (stat.S_ISSOCK, "a socket")]
+    return next((name for test, name in kinds if test(mode)), "not a plain file")
 
 
 def write_cloud(path: str | os.PathLike, cloud: PointCloud, *, ascii: bool = False) -> list[str]:
     """Write ``cloud`` (x y z, then its attributes in order) to ``path``; returns notes.
 
-    The data goes to a temporary file beside ``path`` that replaces it only once complete, so a
-    failure never leaves a half-written file nor clobbers an existing one. ``ascii`` selects
-    ASCII rather than binary little-endian PLY.
+    The data goes to a temporary file in the target's directory that replaces the target only
+    once complete, so a failure never leaves a half-written file nor clobbers an existing one.
+    A symbolic link is written through; a write-protected file is refused; a replaced file keeps
+    its permission bits. ``ascii`` selects ASCII rather than binary little-endian PLY.
     """
     fmt = format_of(path)
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.resolve().parent, prefix=f".{path.name}.", suffix=".tmp")
+    target = _write_target(path)
+    mode = stat.S_IMODE(target.stat().st_mode) if target.exists() else _default_mode()
+    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as f:
             if fmt == "ply":
@@ -109,15 +162,22 @@ def write_cloud(path: str | os.PathLike, cloud: PointCloud, *, ascii: bool = Fal
                 notes = _write_las(f, cloud, path)
             f.flush()
             os.fsync(f.fileno())
-        umask = os.umask(0)  # mkstemp makes the file 0600; give it the usual permissions
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
+        os.chmod(tmp, mode)  # mkstemp makes the file 0600
+        os.replace(tmp, target)
     except BaseException:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
         raise
+    if fmt != "las":
+        notes += _las_losses(cloud, path)
     return notes
+
+
+def _default_mode() -> int:
+    """The permission bits a newly created file gets (0666 less the umask)."""
+    umask = os.umask(0)
+    os.umask(umask)
+    return 0o666 & ~umask
 
 
 # ---------------------------------------------------------------- text tables (XYZ, ASCII PLY)
@@ -128,10 +188,13 @@ def _parse_table(lines: list[str], path: Path, first_line: int, delimiter: str |
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # loadtxt warns on empty input; callers check the size
         try:
-            return np.loadtxt(lines, dtype=np.float64, delimiter=delimiter, comments=comments,
-                              ndmin=2)
+            table = np.loadtxt(lines, dtype=np.float64, delimiter=delimiter, comments=comments,
+                               ndmin=2)
         except ValueError:
-            pass
+            table = None
+    if table is not None:
+        _refuse_overflow(table, lines, path, first_line, delimiter, comments)
+        return table
     # The fast parser failed: scan again only to name the first bad line.
     ncols = None
     for number, line in enumerate(lines, first_line):
@@ -151,6 +214,31 @@ def _parse_table(lines: list[str], path: Path, first_line: int, delimiter: str |
     raise _fail(path, "could not parse the numeric columns")
 
 
+_NON_FINITE = {"inf", "+inf", "-inf", "infinity", "+infinity", "-infinity", "nan", "+nan", "-nan"}
+
+
+def _refuse_overflow(table: np.ndarray, lines: list[str], path: Path, first_line: int,
+                     delimiter: str | None, comments: str | None) -> None:
+    """A number beyond float64's range (``1e400``) parses as inf without complaint: name it.
+    Only a written ``inf`` or ``nan`` may become one."""
+    bad_rows = np.flatnonzero(~np.isfinite(table).all(axis=1))
+    if bad_rows.size == 0:
+        return
+    bad, last, row = set(bad_rows.tolist()), int(bad_rows[-1]), -1
+    for number, line in enumerate(lines, first_line):
+        fields = _split(line, delimiter, comments)
+        if not fields:
+            continue  # loadtxt skips blank and comment lines too
+        row += 1
+        if row in bad:
+            for token in fields:
+                if token.lower() not in _NON_FINITE and not np.isfinite(float(token)):
+                    raise _fail(path, f"line {number}: {token[:40]!r} is beyond the range of "
+                                      "float64 numbers")
+        if row >= last:
+            return
+
+
 def _split(line: str, delimiter: str | None, comments: str | None = "#") -> list[str]:
     if comments:
         line = line.split(comments, 1)[0]
@@ -168,6 +256,7 @@ def _is_number(token: str) -> bool:
 
 
 _NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+_MAX_LINE = 1 << 20  # a text line longer than this holds no x y z row (a binary file, say)
 
 
 def _read_text(path: Path) -> PointCloud:
@@ -176,10 +265,20 @@ def _read_text(path: Path) -> PointCloud:
     Extra columns are named from a header (``# x y z intensity`` or a first line of names) when
     it has one name per column, else ``field3``, ``field4``, ... by column index.
     """
+    with open(path, "rb") as f:
+        head = f.read(_MAX_LINE + 1)  # a huge file without newlines fails before it is read
+        if len(head) > _MAX_LINE and not re.search(b"[\r\n]", head):
+            raise _fail(path, f"line 1 is over {_MAX_LINE} bytes long: not a text point table")
+        raw = head + f.read()
     try:
-        lines = path.read_bytes().decode("utf-8-sig").splitlines()
+        lines = raw.decode("utf-8-sig").splitlines()
     except UnicodeDecodeError:
         raise _fail(path, "not a text file (it is not UTF-8)") from None
+    del raw
+    long = next((i for i, line in enumerate(lines) if len(line) > _MAX_LINE), None)
+    if long is not None:
+        raise _fail(path, f"line {long + 1} is over {_MAX_LINE} characters long: not a text "
+                          "point table")
     header, start = None, 0
     for start, line in enumerate(lines):
         stripped = line.strip()
@@ -357,7 +456,8 @@ def _read_ply(path: Path) -> PointCloud:
             table = _parse_table(text, path, line + 1, None, None)
             if table.shape != (vertex.count, len(props)):
                 raise _fail(path, f"PLY ASCII vertex lines should have {len(props)} values each")
-            columns = {p: table[:, i].astype(code) for i, (p, code, _) in enumerate(vertex.props)}
+            columns = {p: _ply_values(table[:, i], code, p, path)
+                       for i, (p, code, _) in enumerate(vertex.props)}
         else:
             for el in before:
                 _skip_binary(f, el, endian)
@@ -375,6 +475,22 @@ def _read_ply(path: Path) -> PointCloud:
              for el in elements if el is not vertex]
     return PointCloud(points, columns, np.dtype(np.float32 if xtype == "f4" else np.float64),
                       notes)
+
+
+def _ply_values(values: np.ndarray, code: str, name: str, path: Path) -> np.ndarray:
+    """ASCII PLY values as their property's type; a value the type cannot hold is an error
+    (a cast would warn and wrap or become inf)."""
+    dtype = np.dtype(code)
+    if dtype.kind == "f":
+        bad = np.isfinite(values) & (np.abs(values) > np.finfo(dtype).max)
+    else:
+        info = np.iinfo(dtype)
+        bad = ~np.isfinite(values) | (values < info.min) | (values > info.max)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise _fail(path, f"PLY vertex {i}: {name} = {float(values[i])!r} does not fit its type "
+                          f"{_PLY_NAMES[code]}")
+    return values.astype(dtype)
 
 
 def _ply_code(dtype: np.dtype) -> str:
@@ -420,16 +536,40 @@ def _read_npy(path: Path) -> PointCloud:
         raise _fail(path, f"the array must have shape (N, 3) or (N, >=3), got {a.shape}")
     if a.shape[0] == 0:
         raise _fail(path, "no points in the file")
+    if a.dtype.kind == "f" and a.dtype.itemsize > 8:  # long double: float64 is what we compute in
+        a = _to_float64(a, path)
     attributes = {f"field{i}": np.ascontiguousarray(a[:, i]) for i in range(3, a.shape[1])}
     coord = np.dtype(np.float32 if a.dtype == np.float32 else np.float64)
     return PointCloud(np.ascontiguousarray(a[:, :3], dtype=np.float64), attributes, coord)
+
+
+def _to_float64(a: np.ndarray, path: Path) -> np.ndarray:
+    """A wider float array as float64; a value beyond float64's range is an error (the cast
+    alone would warn and give inf)."""
+    with np.errstate(over="ignore"):
+        b = a.astype(np.float64)
+    bad = np.isfinite(a) & ~np.isfinite(b)
+    if bad.any():
+        row, col = (int(i[0]) for i in np.nonzero(bad))
+        raise _fail(path, f"row {row}, column {col}: {str(a[row, col])} is beyond the range of "
+                          "float64 numbers")
+    return b
+
+
+class _Writer:
+    """Only ``write``: makes numpy write in chunks through Python's file, keeping its errors."""
+
+    def __init__(self, f: BinaryIO):
+        self.write = f.write
 
 
 def _write_npy(f: BinaryIO, cloud: PointCloud) -> list[str]:
     columns = _columns(cloud)
     # The narrowest float holding every column exactly (float32 only for float32 clouds).
     dtype = np.result_type(np.float32, *[a.dtype for _, a in columns])
-    np.save(f, np.column_stack([a.astype(dtype) for _, a in columns]), allow_pickle=False)
+    # Through a plain writer: numpy's tofile (used for real files) loses the OSError's errno, so
+    # a full disk would not say "No space left on device".
+    np.save(_Writer(f), np.column_stack([a.astype(dtype) for _, a in columns]), allow_pickle=False)
     return []
 
 
@@ -446,66 +586,99 @@ def _laspy(path: Path, doing: str) -> Any:
     return laspy
 
 
+# Measured: a million identical points compress to 7 to 12 KB (83 to 140 points per byte) with
+# point formats 0, 1, 3 and 6; a header claiming more than this many is damaged.
+_LAZ_MAX_POINTS_PER_BYTE = 1000
+_LAS_CHUNK = 1 << 20  # points decoded at a time: memory follows the data actually present
+
+
 def _read_las(path: Path) -> PointCloud:
-    """Scaled x y z and every other LAS dimension (standard and extra) as attributes."""
+    """Scaled x y z and every other LAS dimension (standard and extra) as attributes.
+
+    The header (with its VLRs and EVLRs) and the raw point records are kept in ``las`` so that
+    writing LAS/LAZ again keeps them whole.
+    """
     laspy = _laspy(path, "reading")
     try:
-        las = laspy.read(path)
-    except OSError:
+        with laspy.open(path) as reader:
+            header = reader.header
+            _check_las_count(path, header)
+            records = _read_las_records(path, reader, header.point_count)
+        las = laspy.LasData(header, laspy.PackedPointRecord(records, header.point_format))
+        points = np.column_stack([np.asarray(las.x), np.asarray(las.y), np.asarray(las.z)])
+        attributes, multi = {}, []
+        for name in las.point_format.dimension_names:
+            if name in ("X", "Y", "Z"):
+                continue
+            values = np.asarray(las[name])
+            if values.ndim != 1:
+                multi.append(name)  # kept in the records, for LAS output only
+                continue
+            attributes[name] = values.copy()
+    except (OSError, CloudFileError):
         raise
-    except Exception as exc:  # laspy raises assorted types for damaged files
+    except Exception as exc:  # laspy and lazrs raise assorted types for damaged files
         raise _fail(path, f"unreadable LAS file ({_first_line(exc)})") from None
-    if len(las.points) == 0:
-        raise _fail(path, "no points in the file")
-    points = np.column_stack([np.asarray(las.x), np.asarray(las.y), np.asarray(las.z)])
-    attributes, notes = {}, []
-    for name in las.point_format.dimension_names:
-        if name in ("X", "Y", "Z"):
-            continue
-        values = np.asarray(las[name])
-        if values.ndim != 1:
-            notes.append(f"dropped LAS dimension '{name}': it has several values per point")
-            continue
-        attributes[name] = values.copy()
-    h = las.header
+    h = header
     meta = {"point_format": h.point_format.id, "version": str(h.version),
-            "scales": np.array(h.scales), "offsets": np.array(h.offsets)}
-    return PointCloud(points.astype(np.float64), attributes, notes=notes, las=meta)
+            "scales": np.array(h.scales), "offsets": np.array(h.offsets),
+            "header": h, "records": records, "multi": multi}
+    return PointCloud(points.astype(np.float64), attributes, las=meta)
+
+
+def _check_las_count(path: Path, header: Any) -> None:
+    """The header's point count against the file's size, before anything is allocated: exact
+    for LAS, a bound on the compression ratio for LAZ."""
+    count, size = header.point_count, os.path.getsize(path)
+    room = size - header.offset_to_point_data  # EVLRs follow the points: an upper bound
+    if count == 0:
+        raise _fail(path, "no points in the file")
+    if room <= 0:
+        raise _fail(path, f"truncated LAS file: the point data would start at byte "
+                          f"{header.offset_to_point_data} of a {size}-byte file")
+    if not header.are_points_compressed:
+        need = count * header.point_format.size
+        if need > room:
+            raise _fail(path, f"truncated LAS file: its header claims {count} points "
+                              f"({need} bytes) but only {room} bytes follow the header")
+    elif count > room * _LAZ_MAX_POINTS_PER_BYTE:
+        raise _fail(path, f"damaged LAZ file: its header claims {count} points in {room} bytes "
+                          f"of compressed data (over {_LAZ_MAX_POINTS_PER_BYTE} points a byte)")
+
+
+def _read_las_records(path: Path, reader: Any, count: int) -> np.ndarray:
+    """The raw point records, decoded a chunk at a time so that a short file fails at its end
+    instead of first allocating what its header claims."""
+    chunks, left = [], count
+    while left:
+        chunk = reader.read_points(min(left, _LAS_CHUNK))
+        if len(chunk) == 0:
+            raise _fail(path, f"truncated LAS file: {count - left} of {count} points present")
+        chunks.append(chunk.array)
+        left -= len(chunk)
+    return chunks[0] if len(chunks) == 1 else np.concatenate(chunks)
 
 
 def _write_las(f: BinaryIO, cloud: PointCloud, path: Path) -> list[str]:
-    """LAS/LAZ keeping a LAS input's point format, scales and offsets; attributes matching a
-    standard dimension go there when they fit exactly, the others become extra dimensions."""
+    """LAS/LAZ. A LAS input's header (version, point format, scales, offsets, identifiers,
+    dates, every VLR and EVLR) and point records are kept; attributes that are new or changed
+    are written into their standard field when they fit exactly, the others as extra bytes
+    (the ExtraBytes VLR grows by their descriptions)."""
     laspy = _laspy(path, "writing")
     meta = cloud.las or {}
-    header = laspy.LasHeader(point_format=meta.get("point_format", 0), version=meta.get("version"))
-    if "scales" in meta:
-        header.scales, header.offsets = meta["scales"], meta["offsets"]
-    else:  # fine enough that the int32 grid spans the cloud: about 9 digits
-        low = cloud.points.min(axis=0)
-        extent = max(float((cloud.points.max(axis=0) - low).max()), 1e-6)
-        header.offsets = low
-        header.scales = np.full(3, 10.0 ** np.ceil(np.log10(extent / 2e9)))
-    las = laspy.LasData(header)
-    las.x, las.y, las.z = cloud.points[:, 0], cloud.points[:, 1], cloud.points[:, 2]
-    standard = set(header.point_format.standard_dimension_names) - {"X", "Y", "Z"}
+    if "header" in meta and len(meta["records"]) == len(cloud.points):
+        las = _las_like_input(laspy, meta)
+        if not np.array_equal(np.column_stack([las.x, las.y, las.z]), cloud.points):
+            las.x, las.y, las.z = cloud.points[:, 0], cloud.points[:, 1], cloud.points[:, 2]
+    else:
+        las = _new_las(laspy, cloud, meta)
     extras, notes = [], []
     for name, values in cloud.attributes.items():
-        if name in standard:
-            default = np.asarray(las[name]).copy()
-            try:
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore")  # lossy casts are caught by the check below
-                    las[name] = values
-                if np.array_equal(np.asarray(las[name]), values):
-                    continue
-            except (ValueError, TypeError, OverflowError):
-                pass
-            las[name] = default  # does not fit the LAS field: keep it as an extra dimension
-            notes.append(f"attribute '{name}' does not fit LAS's own field; written as extra "
-                         f"dimension 'extra_{name}'")
-            name = "extra_" + name
-        extras.append((name, values))
+        extra, note = _set_las_field(las, name, values)
+        if note:
+            notes.append(note)
+        if extra:
+            extras.append((extra, values))
     try:
         if extras:
             las.add_extra_dims([laspy.ExtraBytesParams(n, type=_las_type(v.dtype))
@@ -517,6 +690,76 @@ def _write_las(f: BinaryIO, cloud: PointCloud, path: Path) -> list[str]:
         raise
     except Exception as exc:  # e.g. an attribute name LAS cannot hold (over 32 characters)
         raise _fail(path, f"cannot write LAS ({_first_line(exc)})") from None
+    return notes
+
+
+def _las_like_input(laspy: Any, meta: dict) -> Any:
+    """A LasData with a copy of the input's header and records (adding dimensions to it must not
+    change the input's)."""
+    header = meta["header"].copy()
+    records = laspy.PackedPointRecord(meta["records"].copy(), header.point_format)
+    return laspy.LasData(header, records)
+
+
+def _new_las(laspy: Any, cloud: PointCloud, meta: dict) -> Any:
+    header = laspy.LasHeader(point_format=meta.get("point_format", 0), version=meta.get("version"))
+    if "scales" in meta:
+        header.scales, header.offsets = meta["scales"], meta["offsets"]
+    else:  # fine enough that the int32 grid spans the cloud: about 9 digits
+        low = cloud.points.min(axis=0)
+        extent = max(float((cloud.points.max(axis=0) - low).max()), 1e-6)
+        header.offsets = low
+        header.scales = np.full(3, 10.0 ** np.ceil(np.log10(extent / 2e9)))
+    las = laspy.LasData(header)
+    las.x, las.y, las.z = cloud.points[:, 0], cloud.points[:, 1], cloud.points[:, 2]
+    return las
+
+
+def _set_las_field(las: Any, name: str, values: np.ndarray) -> tuple[str | None, str | None]:
+    """Put an attribute into the point format's field of that name, if it has one.
+
+    Returns (extra, note): ``extra`` is None when the field now holds the values exactly
+    (an unchanged field is left untouched), else the name of the extra dimension to add for them.
+    """
+    if name not in set(las.point_format.dimension_names):
+        return name, None
+    current = np.asarray(las[name])
+    if current.shape == values.shape and np.array_equal(current, values):
+        return None, None
+    default = current.copy()
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # lossy casts are caught by the check below
+            las[name] = values
+        if np.array_equal(np.asarray(las[name]), values):
+            return None, None
+    except (ValueError, TypeError, OverflowError):
+        pass
+    if name in set(las.point_format.standard_dimension_names):
+        las[name] = default  # LAS's own field stays; the values go beside it
+        return f"extra_{name}", (f"attribute '{name}' does not fit LAS's own field; written as "
+                                 f"extra dimension 'extra_{name}'")
+    las.remove_extra_dim(name)  # the input's extra dimension of that name: the values replace it
+    return name, (f"the input's extra dimension '{name}' ({current.dtype}) cannot hold the new "
+                  f"values; replaced by a {_las_type(values.dtype)} one")
+
+
+def _las_losses(cloud: PointCloud, path: Path) -> list[str]:
+    """Notes on what a LAS input had that a non-LAS output cannot hold."""
+    meta = cloud.las or {}
+    header = meta.get("header")
+    if header is None:
+        return []
+    vlrs = [v for v in header.vlrs if type(v).__name__ != "ExtraBytesVlr"]
+    vlrs += list(header.evlrs or [])
+    notes = [f"LAS dimension '{n}' has several values per point; not written to "
+             f"{path.suffix.lower()} output" for n in meta.get("multi", [])]
+    if vlrs:
+        crs = any(v.user_id == "LASF_Projection" for v in vlrs)
+        notes.append(f"the input's {len(vlrs)} LAS VLR/EVLR record(s)"
+                     f"{' (its coordinate reference system included)' if crs else ''} and header "
+                     f"fields are not kept in {path.suffix.lower()} output; write .las or .laz "
+                     "to keep them")
     return notes
 
 
