@@ -11,6 +11,7 @@ import contextlib
 import os
 import re
 import stat
+import struct
 import tempfile
 import warnings
 from dataclasses import dataclass, field
@@ -604,6 +605,7 @@ def _read_las(path: Path) -> PointCloud:
             header = reader.header
             _check_las_count(path, header)
             records = _read_las_records(path, reader, header.point_count)
+        unkept = _keep_raw_records(laspy, path, header)
         las = laspy.LasData(header, laspy.PackedPointRecord(records, header.point_format))
         points = np.column_stack([np.asarray(las.x), np.asarray(las.y), np.asarray(las.z)])
         attributes, multi = {}, []
@@ -622,7 +624,7 @@ def _read_las(path: Path) -> PointCloud:
     h = header
     meta = {"point_format": h.point_format.id, "version": str(h.version),
             "scales": np.array(h.scales), "offsets": np.array(h.offsets),
-            "header": h, "records": records, "multi": multi}
+            "header": h, "records": records, "multi": multi, "unkept": unkept}
     return PointCloud(points.astype(np.float64), attributes, las=meta)
 
 
@@ -646,6 +648,60 @@ def _check_las_count(path: Path, header: Any) -> None:
                           f"of compressed data (over {_LAZ_MAX_POINTS_PER_BYTE} points a byte)")
 
 
+def _keep_raw_records(laspy: Any, path: Path, header: Any) -> list[str]:
+    """laspy parses the VLRs and EVLRs it knows (GeoTIFF keys, WKT, ...) and would write them
+    encoded again, which can change their bytes (a GeoKeyDirectory whose key count disagrees with
+    its length, as some writers make, comes back "fixed"). Each becomes the raw record it was
+    read from, except the ExtraBytes VLR, which laspy keeps in step with the point format.
+
+    Returns notes on the parts of the file a LAS output cannot keep."""
+    unkept = []
+    with open(path, "rb") as f:
+        head = f.read(256)
+        header_size, = struct.unpack_from("<H", head, 94)
+        count, = struct.unpack_from("<I", head, 100)
+        header.vlrs = _as_read(laspy, header.vlrs, _raw_records(f, header_size, count, False))
+        gap = header.offset_to_point_data - f.tell()
+        if header.evlrs:
+            raw = _raw_records(f, header.start_of_first_evlr, len(header.evlrs), True)
+            header.evlrs = _as_read(laspy, header.evlrs, raw)
+    standard = {3: 235, 4: 375}.get(header.version.minor, 227)
+    if header_size > standard:
+        unkept.append(f"the {header_size - standard} user bytes after the input's LAS header "
+                      "are not kept")
+    if gap > 0:
+        unkept.append(f"the {gap} bytes between the input's VLRs and its points are not kept")
+    if header.global_encoding.waveform_data_packets_internal:
+        header.global_encoding.waveform_data_packets_internal = False
+        unkept.append("the input's waveform data packets (inside the LAS file) are not kept")
+    return unkept
+
+
+def _raw_records(f: BinaryIO, start: int, count: int, extended: bool) -> list[tuple]:
+    """(user id, record id, data bytes) of ``count`` (E)VLRs from ``start``, compression's out."""
+    f.seek(start)
+    found = []
+    for _ in range(count):
+        head = f.read(60 if extended else 54)
+        if len(head) < (60 if extended else 54):
+            break
+        record_id, length = struct.unpack_from("<HQ" if extended else "<HH", head, 18)
+        user_id = head[2:18].split(b"\0")[0].decode("ascii", "replace")
+        data = f.read(length)
+        if (user_id, record_id) != ("laszip encoded", 22204):
+            found.append((user_id, record_id, data))
+    return found
+
+
+def _as_read(laspy: Any, parsed: Any, raw: list[tuple]) -> Any:
+    if [(v.user_id, v.record_id) for v in parsed] != [r[:2] for r in raw]:
+        return parsed  # not the layout expected: keep laspy's reading
+    kept = [v if type(v).__name__ == "ExtraBytesVlr"
+            else laspy.VLR(v.user_id, v.record_id, v.description, data)
+            for v, (_, _, data) in zip(parsed, raw)]
+    return type(parsed)(kept)  # laspy's VLRList
+
+
 def _read_las_records(path: Path, reader: Any, count: int) -> np.ndarray:
     """The raw point records, decoded a chunk at a time so that a short file fails at its end
     instead of first allocating what its header claims."""
@@ -666,13 +722,15 @@ def _write_las(f: BinaryIO, cloud: PointCloud, path: Path) -> list[str]:
     (the ExtraBytes VLR grows by their descriptions)."""
     laspy = _laspy(path, "writing")
     meta = cloud.las or {}
+    notes = []
     if "header" in meta and len(meta["records"]) == len(cloud.points):
         las = _las_like_input(laspy, meta)
+        notes += meta.get("unkept", [])
         if not np.array_equal(np.column_stack([las.x, las.y, las.z]), cloud.points):
             las.x, las.y, las.z = cloud.points[:, 0], cloud.points[:, 1], cloud.points[:, 2]
     else:
         las = _new_las(laspy, cloud, meta)
-    extras, notes = [], []
+    extras = []
     for name, values in cloud.attributes.items():
         extra, note = _set_las_field(las, name, values)
         if note:
