@@ -29,13 +29,14 @@ std::vector<double> scaled_to_unit_extent(const double* points, std::size_t n) {
   bool overflow = false;
   for (std::size_t i = 0; i < 3 * n; ++i) {
     out[i] = std::ldexp(points[i], -e);
-    overflow |= !std::isfinite(out[i]);
+    overflow |= std::isinf(out[i]);
   }
-  if (overflow) {  // a tiny cloud far from the origin: centre it first (differences are exact)
-    double c[3];
-    for (int d = 0; d < 3; ++d) c[d] = lo[d] + 0.5 * (hi[d] - lo[d]);
-    for (std::size_t i = 0; i < 3 * n; ++i) out[i] = std::ldexp(points[i] - c[i % 3], -e);
-  }
+  // Distinct coordinates differ by at least 2^-52 of their magnitude, so only an axis without
+  // spread (a flat cloud) can overflow here, e.g. z = 1e10 under x, y spanning 1e-300: such
+  // axes are centred first (the others keep their exact scaling).
+  if (overflow)
+    for (std::size_t i = 0; i < 3 * n; ++i)
+      if (hi[i % 3] == lo[i % 3]) out[i] = 0;
   return out;
 }
 

@@ -9,8 +9,8 @@ namespace nglo::detail {
 // A copy of `points` (n x 3 float64, finite) multiplied by a power of two so that its largest
 // bounding-box extent lies in [1, 2): exact (no rounding) for all but subnormal inputs, so
 // ordinary clouds give the same bits as before, and clouds of any scale in the float64 range
-// (1e-310 ... 1e308) give the same normals. Coordinates whose offset from the box is too large
-// to scale are centred on the box first. Throws std::invalid_argument when the points are not
+// (1e-310 ... 1e308) give the same normals; an axis without spread whose scaled value would
+// overflow is set to 0. Throws std::invalid_argument when the points are not
 // finite, all coincide (no extent) or span more than the float64 range.
 std::vector<double> scaled_to_unit_extent(const double* points, std::size_t n);
 
