@@ -13,6 +13,7 @@ import re
 import stat
 import struct
 import tempfile
+import tokenize
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -529,7 +530,7 @@ def _read_npy(path: Path) -> PointCloud:
             raise _fail(path, "not a .npy file")
     try:  # mapped then copied: a truncated file fails here instead of allocating its claimed size
         a = np.array(np.load(path, mmap_mode="r", allow_pickle=False))
-    except (ValueError, OSError, EOFError) as exc:
+    except (ValueError, OSError, EOFError, tokenize.TokenError) as exc:  # TokenError: a bad header
         raise _fail(path, f"unreadable or truncated .npy file ({_first_line(exc)})") from None
     if a.dtype.kind not in "iuf":
         raise _fail(path, f"the array must be numeric (integer or float), got dtype {a.dtype}")
@@ -600,6 +601,7 @@ def _read_las(path: Path) -> PointCloud:
     writing LAS/LAZ again keeps them whole.
     """
     laspy = _laspy(path, "reading")
+    _check_las_vlr_counts(path)
     try:
         with laspy.open(path) as reader:
             header = reader.header
@@ -626,6 +628,24 @@ def _read_las(path: Path) -> PointCloud:
             "scales": np.array(h.scales), "offsets": np.array(h.offsets),
             "header": h, "records": records, "multi": multi, "unkept": unkept}
     return PointCloud(points.astype(np.float64), attributes, las=meta)
+
+
+def _check_las_vlr_counts(path: Path) -> None:
+    """The raw header's VLR and EVLR counts against the file's size: laspy reads as many records
+    as they claim, even past the end of the file (a count of 1e9 hangs it)."""
+    with open(path, "rb") as f:
+        raw = f.read(247)
+    size = os.path.getsize(path)
+    if len(raw) < 104 or raw[:4] != b"LASF":
+        return  # laspy gives the error
+    vlrs = struct.unpack_from("<I", raw, 100)[0]
+    if vlrs * 54 > size:  # 54: a VLR's own header
+        raise _fail(path, f"damaged LAS file: its header claims {vlrs} VLRs in {size} bytes")
+    if raw[25] >= 4 and len(raw) == 247:
+        start, evlrs = struct.unpack_from("<QI", raw, 235)
+        if evlrs and evlrs * 60 > size - min(start, size):  # 60: an EVLR's own header
+            raise _fail(path, f"damaged LAS file: its header claims {evlrs} EVLRs at byte "
+                              f"{start} of a {size}-byte file")
 
 
 def _check_las_count(path: Path, header: Any) -> None:

@@ -1,0 +1,83 @@
+"""Inputs the reader fuzzers (tests/fuzz/) found: each must give CloudFileError, promptly.
+
+Each test builds its input from a valid file, changing only the bytes the finding needs, so
+that the test says what was wrong with the input.
+"""
+
+from __future__ import annotations
+
+import struct
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from nglo_rt import fileio
+
+
+def _read_within(path: Path, seconds: float = 20.0):
+    """read_cloud on a thread: a hang fails the test instead of stalling the suite."""
+    out: dict = {}
+
+    def run():
+        try:
+            out["cloud"] = fileio.read_cloud(path)
+        except BaseException as exc:  # noqa: BLE001  (reported below)
+            out["error"] = exc
+
+    t = threading.Thread(target=run, daemon=True)
+    t.start()
+    t.join(seconds)
+    assert not t.is_alive(), f"read_cloud({path.name}) still running after {seconds} s"
+    return out
+
+
+def _small_las(path: Path, version: str = "1.2") -> bytearray:
+    laspy = pytest.importorskip("laspy")
+    header = laspy.LasHeader(point_format=0, version=version)
+    las = laspy.LasData(header)
+    las.x, las.y, las.z = np.arange(3.0), np.ones(3), np.zeros(3)
+    las.write(path)
+    return bytearray(path.read_bytes())
+
+
+def test_las_header_claiming_a_billion_vlrs_is_refused(tmp_path):
+    # laspy reads as many VLRs as the header claims, past the end of the file: it hung.
+    path = tmp_path / "vlrs.las"
+    raw = _small_las(path)
+    struct.pack_into("<I", raw, 100, 1_500_000_000)  # number of VLRs
+    path.write_bytes(raw)
+    out = _read_within(path)
+    assert isinstance(out.get("error"), fileio.CloudFileError), out
+    assert "VLR" in str(out["error"])
+
+
+def test_las14_header_claiming_a_billion_evlrs_is_refused(tmp_path):
+    path = tmp_path / "evlrs.las"
+    raw = _small_las(path, "1.4")
+    struct.pack_into("<QI", raw, 235, 400, 1_500_000_000)  # start of first EVLR, EVLR count
+    path.write_bytes(raw)
+    out = _read_within(path)
+    assert isinstance(out.get("error"), fileio.CloudFileError), out
+    assert "EVLR" in str(out["error"])
+
+
+def test_las_with_true_vlr_counts_still_reads(tmp_path):
+    path = tmp_path / "ok.las"
+    _small_las(path, "1.4")
+    out = _read_within(path)
+    assert "cloud" in out, out
+    assert out["cloud"].points.shape == (3, 3)
+
+
+def test_npy_header_with_unclosed_bracket_is_cloud_file_error(tmp_path):
+    # A header dict cut open: numpy's header filter raised tokenize.TokenError, not ValueError.
+    path = tmp_path / "bracket.npy"
+    np.save(path, np.arange(6.0).reshape(2, 3))
+    raw = bytearray(path.read_bytes())
+    end = raw.index(b"}")
+    raw[end:end + 1] = b" "  # the closing brace gone; the header length stays the same
+    path.write_bytes(raw)
+    out = _read_within(path)
+    assert isinstance(out.get("error"), fileio.CloudFileError), out
