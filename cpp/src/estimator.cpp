@@ -12,6 +12,7 @@
 #include "nglo_rt/knn.hpp"
 #include "normalise.hpp"
 #include "orient.hpp"
+#include "stopwatch.hpp"
 #include "thread_pool.hpp"
 
 namespace nglo {
@@ -95,6 +96,7 @@ std::size_t Estimator::min_points() const {
 EstimateInfo Estimator::estimate(const double* points, std::size_t n, const EstimateOptions& o,
                                  float* normals, float* confidence) const {
   const Impl& s = *impl_;
+  detail::Stopwatch clock, total;
   check_request(points, n, o, normals, confidence, refine(), min_points());
   const std::vector<double> scaled = detail::scaled_to_unit_extent(points, n);
 
@@ -112,15 +114,25 @@ EstimateInfo Estimator::estimate(const double* points, std::size_t n, const Esti
   // The ray check needs an inside: it serves the outward side (and tells Auto whether there is one).
   ngl.ray_parity = ngl.ray_parity && (o.orient == Orient::Auto || o.orient == Orient::Outward);
   EstimateInfo info;
+  info.seconds.index = clock.lap();
   std::vector<float> coarse(s.gvo ? 3 * n : 0);
   float* field = s.gvo ? coarse.data() : normals;
   info.ngl = detail::ngl_fit(index, ngl, s.threads, field);
   info.closed = info.ngl.closed;
   info.parity_checked = info.ngl.parity_checked;
   info.rays_decided = info.ngl.parity_decided;
-  if (s.gvo) s.gvo->refine(index, coarse.data(), normals, confidence);
+  clock.lap();
+  if (s.gvo) {
+    double gvo[2] = {0, 0};
+    s.gvo->refine(index, coarse.data(), normals, confidence, gvo);
+    info.seconds.gvo_fits = gvo[0];
+    info.seconds.gvo_network = gvo[1];
+  }
   detail::check_interrupt();
+  clock.lap();
   detail::apply_side_rule(points, n, o, normals, info);
+  info.seconds.side = clock.lap();
+  info.seconds.total = total.lap();
   return info;
 }
 

@@ -9,6 +9,7 @@
 
 #include "nglo_rt/scales.hpp"
 #include "ort_runtime.hpp"
+#include "stopwatch.hpp"
 #include "thread_pool.hpp"
 
 namespace nglo {
@@ -57,7 +58,7 @@ void GvoRefiner::score(const float* features, std::size_t count, float* angles, 
 }
 
 void GvoRefiner::refine(const KnnIndex& index, const float* coarse, float* normals,
-                        float* confidence) const {
+                        float* confidence, double seconds[2]) const {
   const Impl& s = *impl_;
   const std::size_t n = index.size(), S = kCandidateCount;
   if (n < min_points())
@@ -78,7 +79,9 @@ void GvoRefiner::refine(const KnnIndex& index, const float* coarse, float* norma
       rows[j] = static_cast<std::int64_t>(order[begin + j]);
       std::copy(coarse + 3 * rows[j], coarse + 3 * rows[j] + 3, sides.data() + 3 * j);
     }
+    detail::Stopwatch clock;
     scale_fits(index, rows.data(), c, coarse, s.threads, axes.data(), features.data());
+    const double fits = clock.lap();
     // The network runs on slices: onnxruntime keeps every layer's output of a call, so one call
     // per chunk would hold ~20 KB per point (12 candidates x 96 + 64 floats, several times).
     for (std::size_t b = 0; b < c; b += kScoreSlice) {
@@ -93,6 +96,7 @@ void GvoRefiner::refine(const KnnIndex& index, const float* coarse, float* norma
       for (std::size_t t = 0; t < S; ++t) a += double(weights[S * j + t]) * angles[S * j + t];
       confidence[rows[j]] = static_cast<float>(std::cos(std::fmin(std::fmax(a, 0.0), M_PI / 2)));
     }
+    if (seconds != nullptr) seconds[0] += fits, seconds[1] += clock.lap();
   }
 }
 

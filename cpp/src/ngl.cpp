@@ -16,6 +16,7 @@
 #include "normalise.hpp"
 #include "parallel.hpp"
 #include "ray_parity.hpp"
+#include "stopwatch.hpp"
 
 namespace nglo {
 
@@ -263,8 +264,12 @@ NglReport ngl_fit(const KnnIndex& index, const NglOptions& o, int threads, float
   std::vector<double> sigma;
   std::vector<float> axis;
   ParityRows rows(n);
+  NglReport report;
+  Stopwatch clock;
   sigma_and_axes(index, o, threads, sigma, axis, rows);
+  report.seconds.neighbours = clock.lap();
   const QueryPool pool = make_pool(index, sigma, scale, o, threads);
+  report.seconds.queries = clock.lap();
 
   const detail::MlpLayout layout(o.shape);
   std::vector<float> params = mlp_initial_parameters(o.shape, o.init_radius, o.seed);
@@ -286,7 +291,6 @@ NglReport ngl_fit(const KnnIndex& index, const NglOptions& o, int threads, float
   std::mt19937_64 rng(o.seed ^ 0x51a7e5ULL);
   std::uniform_int_distribution<std::size_t> pick(0, pool.size() - 1);
   const std::size_t tail = std::max(1, o.steps / 20);
-  NglReport report;
 
   for (int step = 0; step < o.steps; ++step) {
     detail::check_interrupt();
@@ -319,6 +323,7 @@ NglReport ngl_fit(const KnnIndex& index, const NglOptions& o, int threads, float
     adam.step(params.data(), grad.data(), lr);
   }
 
+  report.seconds.fit = clock.lap();
   // Gradient at every point.
   wt.update(layout, params.data());
   std::vector<float> f(n), g(3 * n);
@@ -340,6 +345,7 @@ NglReport ngl_fit(const KnnIndex& index, const NglOptions& o, int threads, float
       for (int d = 0; d < 3; ++d) v[d] = sign * a[d];
     }
   }
+  report.seconds.field = clock.lap();
   const double vote = outward_vote(x.data(), normals, n);
   report.flipped = vote < 0.5;
   report.outward_vote = report.flipped ? 1.0 - vote : vote;
@@ -353,6 +359,7 @@ NglReport ngl_fit(const KnnIndex& index, const NglOptions& o, int threads, float
     report.parity_decided = outcome.decided;
     report.closed = outcome.closed;
   }
+  report.seconds.side = clock.lap();
   return report;
 }
 

@@ -122,6 +122,18 @@ py::tuple estimate(const nglo::Estimator& self, const Points& points, std::uint6
   info["parity_flipped"] = r.ngl.parity_flipped;
   info["first_loss"] = r.ngl.first_loss;
   info["last_loss"] = r.ngl.last_loss;
+  py::dict sec;
+  sec["index"] = r.seconds.index;
+  sec["ngl_neighbours"] = r.ngl.seconds.neighbours;
+  sec["ngl_queries"] = r.ngl.seconds.queries;
+  sec["ngl_fit"] = r.ngl.seconds.fit;
+  sec["ngl_field"] = r.ngl.seconds.field;
+  sec["ngl_side"] = r.ngl.seconds.side;
+  sec["gvo_fits"] = r.seconds.gvo_fits;
+  sec["gvo_network"] = r.seconds.gvo_network;
+  sec["side_rule"] = r.seconds.side;
+  sec["total"] = r.seconds.total;
+  info["seconds"] = sec;
   py::object conf = with_confidence ? py::object(confidence) : py::object(py::none());
   return py::make_tuple(normals, conf, info);
 }

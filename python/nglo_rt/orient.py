@@ -32,6 +32,7 @@ class EstimateInfo:
     rays_decided: float
     vertical_share: float
     turned: float
+    seconds: dict
 
     @classmethod
     def from_core(cls, info: dict) -> "EstimateInfo":

@@ -50,6 +50,15 @@ enum class SideRule {
   Viewpoint,  // as asked
 };
 
+// Wall-clock seconds of the pipeline's stages besides NGL's (EstimateInfo::ngl.seconds).
+struct NGLO_API EstimateSeconds {
+  double index = 0;        // validation, scaling and the kd-tree
+  double gvo_fits = 0;     // GVO's multi-scale plane fits
+  double gvo_network = 0;  // the GVO network (onnxruntime) and the blend
+  double side = 0;         // the side rule
+  double total = 0;
+};
+
 struct NGLO_API EstimateInfo {
   SideRule side = SideRule::Outward;
   bool closed = false;            // the ray check found an inside
@@ -58,6 +67,7 @@ struct NGLO_API EstimateInfo {
   double vertical_share = 0;      // share of normals within 30 deg of the z axis
   double turned = 0;              // share of normals the side rule turned round point by point
   NglReport ngl;
+  EstimateSeconds seconds;
 };
 
 NGLO_API const char* side_rule_name(SideRule rule);

@@ -35,7 +35,9 @@ class NGLO_API GvoRefiner {
   // normals, which also guide the guided fits; the model was trained on NGL's) and, if not null,
   // a confidence in [0, 1] per point (the cosine of the blend's predicted angle). Deterministic;
   // safe from several threads.
-  void refine(const KnnIndex& index, const float* coarse, float* normals, float* confidence) const;
+  // seconds, if not null, receives the time of the plane fits and of the network (with blending).
+  void refine(const KnnIndex& index, const float* coarse, float* normals, float* confidence,
+              double seconds[2] = nullptr) const;
 
   // The network, for tests: features (count x kCandidateCount x kScaleFeatures) -> predicted
   // angles (radians) and blend weights (each count x kCandidateCount).

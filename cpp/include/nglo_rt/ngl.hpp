@@ -38,6 +38,15 @@ struct NGLO_API NglOptions {
   std::uint64_t seed = 0;
 };
 
+// Wall-clock seconds of NGL's stages (for profiles; the results never depend on them).
+struct NGLO_API NglSeconds {
+  double neighbours = 0;  // one self-kNN pass: jitter sigma, multi-scale PCA axes, parity rows
+  double queries = 0;     // the query pool and its kNN targets
+  double fit = 0;         // the Adam steps
+  double field = 0;       // the field's gradient at every point
+  double side = 0;        // the outward vote and the ray-parity check
+};
+
 struct NGLO_API NglReport {
   double first_loss = 0, last_loss = 0;  // mean loss over the first / last 5 % of steps
   bool flipped = false;                  // the field's sign was reversed to face outward
@@ -46,6 +55,7 @@ struct NGLO_API NglReport {
   bool parity_checked = false;           // the check ran (not on clouds noisier than their spacing)
   double parity_decided = 0;             // share of its rays whose parity decided a side
   bool closed = false;                   // enough rays decided: the cloud encloses an inside
+  NglSeconds seconds;
 };
 
 // Oriented unit normals (n x 3 float32) for n points (n x 3 float64): grad f / |grad f| at each
