@@ -54,7 +54,7 @@ DEFAULT_PCA_KS: tuple[int, ...] = (16, 32, 64, 128)
 DEFAULT_PEER_K = 32
 #: Riemannian-graph sizes of the Open3D Hoppe-MST orientation rows.
 DEFAULT_MST_K_ORIENTS: tuple[int, ...] = (8, 16, 32)
-#: Neighbourhood size of CGAL's jet fitting and MST orientation (CGAL's documented example value).
+#: Neighbourhood size of CGAL's jet and PCA fitting and MST orientation (CGAL's documented example value).
 DEFAULT_JET_K = 18
 #: Per-cloud timeout (s) of the Open3D PCA+MST rows. Open3D builds its Euclidean MST from a 3-D
 #: Delaunay tetrahedralisation, which degenerates on noise-free clouds with exactly planar,
@@ -202,8 +202,8 @@ def probe_cgal(**_: Any) -> None:
     from CGAL.CGAL_Point_set_3 import Point_set_3  # noqa: F401
 
 
-def cgal_jet_mst(points: np.ndarray, threads: int, *, k: int, k_orient: int) -> np.ndarray:
-    """CGAL ``jet_estimate_normals(k)`` + ``mst_orient_normals(k_orient)`` (SWIG bindings).
+def _cgal_fit_mst(points: np.ndarray, fit: str, k: int, k_orient: int) -> np.ndarray:
+    """CGAL ``<fit>_estimate_normals(k)`` + ``mst_orient_normals(k_orient)`` (SWIG bindings).
 
     An int property keeps each point's input index, so the result is in input
     order even if CGAL reorders or drops points; points without a normal at the
@@ -218,7 +218,7 @@ def cgal_jet_mst(points: np.ndarray, threads: int, *, k: int, k_orient: int) -> 
     index = ps.add_int_map("nglo_rt_input_index")
     for i, (x, y, z) in enumerate(np.asarray(points, np.float64).tolist()):
         index.set(ps.insert(Point_3(x, y, z)), i)
-    psp.jet_estimate_normals(ps, int(k))
+    getattr(psp, f"{fit}_estimate_normals")(ps, int(k))
     psp.mst_orient_normals(ps, int(k_orient))
     out = np.full((len(points), 3), np.nan)
     nmap = ps.normal_map()
@@ -226,6 +226,19 @@ def cgal_jet_mst(points: np.ndarray, threads: int, *, k: int, k_orient: int) -> 
         n = nmap.get(h)
         out[index.get(h)] = (n.x(), n.y(), n.z())
     return out
+
+
+def cgal_jet_mst(points: np.ndarray, threads: int, *, k: int, k_orient: int) -> np.ndarray:
+    """CGAL ``jet_estimate_normals(k)`` + ``mst_orient_normals(k_orient)`` (see :func:`_cgal_fit_mst`)."""
+    return _cgal_fit_mst(points, "jet", k, k_orient)
+
+
+def cgal_pca_mst(points: np.ndarray, threads: int, *, k: int, k_orient: int) -> np.ndarray:
+    """CGAL ``pca_estimate_normals(k)`` + ``mst_orient_normals(k_orient)`` (see :func:`_cgal_fit_mst`).
+
+    ``mst_orient_normals`` seeds its propagation at the point with the largest z, turned to
+    face +z, so on terrain the field faces up."""
+    return _cgal_fit_mst(points, "pca", k, k_orient)
 
 
 # --------------------------------------------------------------------------- point-cloud-utils, MeshLab
@@ -311,6 +324,9 @@ def default_methods(
     ]
     methods += [
         Method(f"CGAL jet k={jet_k}+MST k={jet_k}", _t("cgal_jet_mst"),
+               {"k": int(jet_k), "k_orient": int(jet_k)},
+               probe=_t("probe_cgal"), kind="peer"),
+        Method(f"CGAL PCA k={jet_k}+MST k={jet_k}", _t("cgal_pca_mst"),
                {"k": int(jet_k), "k_orient": int(jet_k)},
                probe=_t("probe_cgal"), kind="peer"),
         Method(f"MeshLab k={peer_k}", _t("meshlab_normals"), {"k": int(peer_k)}, probe=_t("probe_pymeshlab"),
