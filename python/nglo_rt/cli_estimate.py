@@ -4,13 +4,16 @@ Reads PLY, XYZ/TXT/CSV, NPY or LAS/LAZ, writes the same kinds with ``nx ny nz`` 
 ``confidence``) added to the input's per-point attributes. Errors are one ``nglo-rt: error:``
 line on stderr and a non-zero exit status; the output is replaced only once fully written. The
 output may not be the input file, nor a write-protected file; a symbolic link is written through.
-LAS/LAZ to LAS/LAZ keeps the input's header, VLRs and EVLRs. See docs/cli.md.
+LAS/LAZ to LAS/LAZ keeps the input's header, VLRs and EVLRs. The side of the normals is chosen by
+``--orient``, ``--viewpoint`` or ``--sensor-dims`` (per-point sensor positions from the input's
+attributes); a note says which side rule was applied. See docs/cli.md.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import math
 import sys
 import time
 from collections.abc import Iterator, Sequence
@@ -20,8 +23,12 @@ import numpy as np
 
 from . import fileio
 from .estimate import NormalEstimator
+from .orient import EstimateInfo
 
 PROG = "nglo-rt estimate"
+ORIENT_WORDS = ("auto", "outward", "up")
+VALUE_OPTIONS = ("--orient", "--viewpoint")  # options whose value may start with '-'
+SCANS = "--viewpoint gives the most reliable side for scans"
 
 
 class _UsageError(Exception):
@@ -31,6 +38,60 @@ class _UsageError(Exception):
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str):  # one line instead of argparse's usage block
         raise _UsageError(f"{message} (see '{PROG} --help')")
+
+
+def _three_numbers(text: str) -> tuple[float, float, float]:
+    """``"X,Y,Z"`` as three finite floats, or ValueError."""
+    parts = text.split(",")
+    if len(parts) != 3:
+        raise ValueError
+    values = tuple(float(p) for p in parts)  # float() allows surrounding spaces
+    if not all(math.isfinite(v) for v in values):
+        raise ValueError
+    return values
+
+
+def _orient_value(text: str) -> str | tuple[float, float, float]:
+    word = text.strip().lower()
+    if word in ORIENT_WORDS:
+        return word
+    try:
+        direction = _three_numbers(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected auto, outward, up or X,Y,Z (three finite numbers), got {text!r}") from None
+    if not any(direction):
+        raise argparse.ArgumentTypeError(f"a direction may not be zero, got {text!r}")
+    return direction
+
+
+def _viewpoint_value(text: str) -> tuple[float, float, float]:
+    try:
+        return _three_numbers(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected X,Y,Z (three finite numbers), got {text!r}") from None
+
+
+def _sensor_dims_value(text: str) -> tuple[str, str, str]:
+    names = tuple(n.strip() for n in text.split(","))
+    if len(names) != 3 or not all(names):
+        raise argparse.ArgumentTypeError(
+            f"expected three attribute names NAME_X,NAME_Y,NAME_Z, got {text!r}")
+    return names
+
+
+def _join_values(argv: list[str]) -> list[str]:
+    """``--orient -1,0,0`` as ``--orient=-1,0,0``: argparse takes a value starting with '-' that
+    is not a single number for an option and would say 'expected one argument'."""
+    out: list[str] = []
+    for arg in argv:
+        if out and out[-1] in VALUE_OPTIONS and len(arg) > 1 and arg[0] == "-" \
+                and arg[1] in "0123456789.":
+            out[-1] = f"{out[-1]}={arg}"
+        else:
+            out.append(arg)
+    return out
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -56,6 +117,24 @@ def _parser() -> argparse.ArgumentParser:
                    help="also write a per-point 'confidence' in [0, 1] (GVO's: not with --no-refine)")
     p.add_argument("--ascii", action="store_true", help="write ASCII rather than binary PLY")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress or notes on stderr")
+    section = p.add_argument_group(
+        "orientation", "The side the normals face; at most one of these (default: --orient auto). "
+                       "A note on stderr says which side rule was applied.")
+    side = section.add_mutually_exclusive_group()
+    # default None, not "auto": argparse lets a value equal to the default pass as not given
+    side.add_argument("--orient", type=_orient_value,
+                      metavar="auto|outward|up|X,Y,Z",
+                      help="auto (default): closed clouds face outward, open terrain-like sheets "
+                           "up (+z), other open surfaces the side they bulge to; outward: away "
+                           "from the inside of a closed surface; up or a direction X,Y,Z: every "
+                           "normal not seen at a grazing angle faces that way")
+    side.add_argument("--viewpoint", type=_viewpoint_value, metavar="X,Y,Z",
+                      help="the sensor position, in the cloud's units: each normal faces it (the "
+                           "most reliable side for a scan)")
+    side.add_argument("--sensor-dims", type=_sensor_dims_value, metavar="NAME_X,NAME_Y,NAME_Z",
+                      help="per-point sensor positions from three per-point attributes of IN "
+                           "(LAS/LAZ dimensions, PLY properties, NPY columns field3..., named "
+                           "text columns): each normal faces its own sensor")
     return p
 
 
@@ -87,22 +166,83 @@ class Progress:
             self.stream.write(", ".join(details) + "\n")
             self.stream.flush()
 
-    def note(self, text: str) -> None:
+    def note(self, text: str, topic: str = "note") -> None:
         if not self.quiet:
-            self.stream.write(f"nglo-rt: note: {text}\n")
+            self.stream.write(f"nglo-rt: {topic}: {text}\n")
 
 
-def _estimate(args: argparse.Namespace, points: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
-    """(normals (N, 3) float32, confidence (N,) float32 or None)."""
+def _sensor_positions(cloud: fileio.PointCloud, names: Sequence[str], path: str) -> np.ndarray:
+    """(N, 3) float64 sensor positions from three per-point attributes of ``cloud``."""
+    missing = [n for n in names if n not in cloud.attributes]
+    if missing:
+        have = ", ".join(cloud.attributes) or "none"
+        raise fileio.CloudFileError(f"{path}: --sensor-dims: no per-point attribute "
+                                    f"{missing[0]!r}; the attributes are: {have}")
+    sensors = np.column_stack([np.asarray(cloud.attributes[n], dtype=np.float64) for n in names])
+    bad = np.flatnonzero(~np.isfinite(sensors).all(axis=1))
+    if bad.size:
+        raise fileio.CloudFileError(f"{path}: --sensor-dims: {bad.size} point(s) have a NaN or "
+                                    f"infinite sensor position, the first is point {bad[0]}")
+    return sensors
+
+
+def _side(args: argparse.Namespace, cloud: fileio.PointCloud) -> dict:
+    """The estimator's ``orient`` or ``viewpoint`` keyword for the command line's options."""
+    if args.sensor_dims is not None:
+        return {"viewpoint": _sensor_positions(cloud, args.sensor_dims, args.input)}
+    if args.viewpoint is not None:
+        return {"viewpoint": np.array(args.viewpoint)}
+    return {"orient": args.orient}
+
+
+def _numbers(values: Sequence[float]) -> str:
+    return ",".join(f"{v:g}" for v in values)
+
+
+def _percent(share: float, digits: int = 0) -> str:
+    return f"{100 * share:.{digits}f} %"
+
+
+def _side_note(info: EstimateInfo, args: argparse.Namespace) -> str:
+    """Which side rule was applied, and why, e.g. ``up (open terrain-like sheet: ...)``."""
+    turned = f"{_percent(info.turned, 1)} turned one by one"
+    if info.side == "outward":
+        decided = f"{_percent(info.rays_decided)} of rays decided"
+        if args.orient == "outward":
+            found = "closed" if info.closed else "no inside found"
+            return f"outward (as asked; {found}: {decided})"
+        if info.closed:
+            return f"outward (closed: {decided})"
+        return f"outward (too noisy for the ray check to tell closed from open; {SCANS})"
+    if info.side == "up":  # chosen by auto
+        return (f"up (open terrain-like sheet: {_percent(info.vertical_share)} of normals within "
+                f"30 deg of vertical)")
+    if info.side == "bulge":
+        return f"bulge (open surface: faces the side it bulges to; {SCANS})"
+    if info.side == "direction":
+        if args.orient == "up":
+            return f"up (as asked: +z; {turned})"
+        return f"direction {_numbers(args.orient)} (as asked; {turned})"
+    if args.sensor_dims is not None:
+        return f"viewpoint (per-point sensors from {','.join(args.sensor_dims)}; {turned})"
+    if args.viewpoint is not None:
+        return f"viewpoint (sensor at {_numbers(args.viewpoint)}; {turned})"
+    return f"{info.side} ({turned})"
+
+
+def _estimate(args: argparse.Namespace, points: np.ndarray,
+              side: dict) -> tuple[np.ndarray, np.ndarray | None, EstimateInfo]:
+    """(normals (N, 3) float32, confidence (N,) float32 or None, what decided their side)."""
     try:
         est = NormalEstimator(num_threads=args.threads, seed=args.seed, refine=args.refine)
     except FileNotFoundError as exc:  # the GVO model is not installed
         raise fileio.CloudFileError(f"{exc} (run with --no-refine)") from None
     try:
+        out = est.estimate(points, **side, return_confidence=args.confidence, return_info=True)
         if args.confidence:
-            normals, confidence = est.estimate(points, return_confidence=True)
-            return normals, confidence
-        return est.estimate(points), None
+            return out
+        normals, info = out
+        return normals, None, info
     except ValueError as exc:  # the library's messages name the argument, e.g. "points: ..."
         message = str(exc).removeprefix("points: ").replace("refine=False needs only", "with --no-refine it needs only")
         raise fileio.CloudFileError(f"{args.input}: {message}") from None
@@ -125,9 +265,12 @@ def _run(args: argparse.Namespace, progress: Progress) -> None:
         raise fileio.CloudFileError(f"{args.input}: {bad.size} point(s) have NaN or infinite "
                                     f"coordinates, the first is point {bad[0]}")
 
+    side = _side(args, cloud)  # a missing --sensor-dims attribute fails before the long work
+
     mode = "refined" if args.refine else "no refinement"
     with progress.stage(f"estimating normals ({mode})"):
-        normals, confidence = _estimate(args, cloud.points)
+        normals, confidence, info = _estimate(args, cloud.points, side)
+    progress.note(_side_note(info, args), topic="orientation")
 
     # New normals (and confidence) replace any the input had, then the other attributes follow.
     replaced = {"nx", "ny", "nz"} | ({"confidence"} if confidence is not None else set())
@@ -164,7 +307,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     parser = _parser()
     try:
-        args = parser.parse_args(argv)
+        args = parser.parse_args(_join_values(argv))
+        args.orient = "auto" if args.orient is None else args.orient
         if args.confidence and not args.refine:  # the confidence is GVO's verdict on its normals
             parser.error("--confidence needs the GVO refinement: drop --no-refine")
     except _UsageError as exc:
