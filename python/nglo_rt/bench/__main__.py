@@ -13,6 +13,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     k = _sized(sub, "knn", "kNN wall time beside cKDTree and pykdtree")
     k.add_argument("--repeats", type=int, default=3)
     _add_normals_parser(sub)
+    _add_scans_parser(sub)
     a = _sized(sub, "ngl-ablation", "NGL fit settings varied one at a time (Markdown table)")
     a.add_argument("--shapes", nargs="+", default=None, help="default: fertility fox box_union star_prism")
     a.add_argument("--categories", nargs="+", default=None,
@@ -55,6 +56,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(run(n=args.points, threads=args.threads, repeats=args.repeats))
     elif args.which == "normals":
         return _run_normals(args)
+    elif args.which == "scans":
+        return _run_scans(args)
     elif args.which == "parity":
         from . import parity
 
@@ -199,6 +202,77 @@ def _run_normals(args) -> int:
                            n_eval=args.eval_points, threads=args.threads, timeout=timeout,
                            seed=args.seed, log_dir=out / "logs", progress_path=out / "records.jsonl",
                            quiet=args.quiet)
+    paths = write_outputs(result, out)
+    print(markdown_report(result))
+    print("wrote " + ", ".join(str(p) for p in paths.values()), file=sys.stderr)
+    return 0
+
+
+def _add_scans_parser(sub) -> None:
+    from .scans import DEFAULT_TIMEOUT, GROUPS, MST_TIMEOUT
+
+    n = sub.add_parser(
+        "scans",
+        help="normals on virtual and real range scans and aerial LiDAR, nglo_rt beside peers",
+        description=(
+            "Virtual single-view and merged scans of the bench meshes, aerial scans of procedural "
+            "terrain and buildings, and the real scans of the scan folder (Stanford bunny range "
+            "images, LAS/LAZ files); nglo_rt with orient='auto' and with the per-point sensors as "
+            "viewpoint, beside Open3D PCA + camera orientation, Open3D PCA + MST and CGAL PCA / jet "
+            "+ MST. Writes table.md (also printed), results.json, records.jsonl and logs/ to --out. "
+            "The full run takes about 40 minutes on 2 cores, --quick a few."),
+    )
+    n.add_argument("--methods", nargs="+", metavar="SUBSTR",
+                   help="keep only methods whose name contains one of these (case-insensitive)")
+    n.add_argument("--shapes", nargs="+", metavar="MESH", help="bench meshes to scan (default: all)")
+    n.add_argument("--groups", nargs="+", metavar="GROUP", choices=GROUPS,
+                   help="cloud groups (default all): " + ", ".join(f"'{g}'" for g in GROUPS))
+    n.add_argument("--quick", action="store_true",
+                   help="smoke run: three meshes with one view each, one terrain of each kind, one bunny "
+                        "view and the merged bunny, smaller clouds")
+    n.add_argument("--threads", type=int, default=2, help="threads per method (default 2)")
+    n.add_argument("--timeout", type=float, default=DEFAULT_TIMEOUT,
+                   help=f"seconds per method and cloud (default {DEFAULT_TIMEOUT:g}; Open3D's MST rows: "
+                        f"{MST_TIMEOUT:g})")
+    n.add_argument("--mesh-dir", default=None, help="mesh folder with bench/ (default as bench normals)")
+    n.add_argument("--scan-dir", default=None,
+                   help="real scans folder (default $NGLO_RT_SCANS or ../shared/data/scans; absent: skipped)")
+    n.add_argument("--seed", type=int, default=0, help="virtual scan seed (default 0)")
+    n.add_argument("--out", default="bench_scans_out", help="output folder (default bench_scans_out)")
+    n.add_argument("--list", action="store_true", help="list clouds and methods, then exit")
+    n.add_argument("--quiet", action="store_true", help="no per-cloud progress lines on stderr")
+
+
+def _run_scans(args) -> int:
+    from pathlib import Path
+
+    from .methods import select_methods
+    from .scans import build_clouds, markdown_report, run_scans, scan_methods, write_outputs
+
+    methods = select_methods(scan_methods(), args.methods)
+    if not methods:
+        print("no method matches --methods", file=sys.stderr)
+        return 2
+    try:
+        clouds, notes = build_clouds(quick=args.quick, shapes=args.shapes, groups=args.groups,
+                                     mesh_dir=args.mesh_dir, scan_dir=args.scan_dir, seed=args.seed)
+    except ImportError as exc:
+        print(f"nglo-rt bench scans needs Open3D for its virtual scanner (pip install open3d): {exc}",
+              file=sys.stderr)
+        return 2
+    for note in notes:
+        print("note: " + note, file=sys.stderr)
+    if args.list:
+        for c in clouds:
+            print(f"  {c.group}: {c.name} ({c.n_points} points)")
+        for m in methods:
+            print(f"  {m.name}  ({m.target} {m.params})")
+        return 0
+    out = Path(args.out)
+    print(f"nglo-rt bench scans: {len(clouds)} clouds, {len(methods)} methods, {args.threads} threads, "
+          f"timeout {args.timeout:g} s -> {out}/", file=sys.stderr, flush=True)
+    result = run_scans(clouds, methods, threads=args.threads, timeout=args.timeout, log_dir=out / "logs",
+                       progress_path=out / "records.jsonl", notes=notes, quiet=args.quiet)
     paths = write_outputs(result, out)
     print(markdown_report(result))
     print("wrote " + ", ".join(str(p) for p in paths.values()), file=sys.stderr)
