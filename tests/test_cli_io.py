@@ -7,6 +7,7 @@ stand-in estimator; a few tests run the real one and compare with the Python API
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import os
 import stat
@@ -19,6 +20,7 @@ import pytest
 
 import nglo_rt
 from nglo_rt import cli, cli_estimate, fileio
+from nglo_rt.orient import EstimateInfo
 
 N = 600  # above GVO's 512-point minimum: the CLI refines by default
 SEED, THREADS = 3, 1
@@ -46,15 +48,23 @@ def fake_confidence(n: int) -> np.ndarray:
     return (np.arange(n) % 101 / 100).astype(np.float32)
 
 
+# What the stand-in says about the side of its normals (the CLI prints it as a note).
+STAND_IN_INFO = EstimateInfo(**{**{f.name: 0.0 for f in dataclasses.fields(EstimateInfo)},
+                                "side": "bulge", "closed": False, "parity_checked": True,
+                                "seconds": {}})
+
+
 class FakeEstimator:
     made: list[dict] = []
 
     def __init__(self, *, num_threads=None, seed=0, refine=False):
         FakeEstimator.made.append({"num_threads": num_threads, "seed": seed, "refine": refine})
 
-    def estimate(self, points, return_confidence=False):
+    def estimate(self, points, *, return_confidence=False, return_info=False, **side):
         normals = fake_normals(points)
-        return (normals, fake_confidence(len(normals))) if return_confidence else normals
+        out = ([normals] + [fake_confidence(len(normals))] * return_confidence
+               + [STAND_IN_INFO] * return_info)
+        return out[0] if len(out) == 1 else tuple(out)
 
 
 @pytest.fixture
@@ -301,7 +311,8 @@ def test_real_estimate_matches_api(tmp_path, reference, capsys):
     write_ply(tmp_path / "in.ply", sphere_columns())
     assert run(tmp_path / "in.ply", "-o", tmp_path / "out.ply",
                "--threads", THREADS, "--seed", SEED) == 0
-    assert capsys.readouterr().err.strip() == ""  # stderr is not a terminal: no progress
+    # stderr is not a terminal: no progress, only the orientation note
+    assert capsys.readouterr().err.startswith("nglo-rt: orientation: outward")
     out = fileio.read_cloud(tmp_path / "out.ply")
     check_normals(out, reference)
     assert np.mean(np.sum(reference * sphere(), axis=1)) > 0.9  # outward on a sphere
@@ -314,7 +325,7 @@ def test_subprocess_run_matches_api(tmp_path, reference):
            "--seed", str(SEED)]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr
-    assert done.stderr == ""
+    assert done.stderr.startswith("nglo-rt: orientation: outward") and done.stderr.count("\n") == 1
     check_normals(fileio.read_cloud(tmp_path / "out.ply"), reference)
 
     done = subprocess.run(cmd[:4] + [str(tmp_path / "missing.xyz"), "-o", str(tmp_path / "x.ply")],
@@ -444,7 +455,7 @@ def test_existing_output_survives_failures(tmp_path, capsys, monkeypatch):
 
     monkeypatch.setattr(fileio, "_write_ply", half_write)
     np.savetxt(tmp_path / "in.xyz", sphere())
-    assert run(tmp_path / "in.xyz", "-o", tmp_path / "out.ply") == 1
+    assert run(tmp_path / "in.xyz", "-o", tmp_path / "out.ply", "--quiet") == 1  # no note
     err = _one_error_line(capsys.readouterr().err)
     assert err == (f"nglo-rt: error: {tmp_path / 'out.ply'}: cannot write "
                    "(No space left on device)\n")

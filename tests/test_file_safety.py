@@ -6,6 +6,7 @@ The estimator is swapped for a fast stand-in: these tests are about files, not n
 
 from __future__ import annotations
 
+import dataclasses
 import errno
 import os
 import resource
@@ -21,6 +22,7 @@ import numpy as np
 import pytest
 
 from nglo_rt import cli, cli_estimate, fileio
+from nglo_rt.orient import EstimateInfo
 
 N = 200
 
@@ -29,16 +31,23 @@ def cloud(n: int = N) -> np.ndarray:
     return np.random.default_rng(5).normal(size=(n, 3))
 
 
+# What the stand-in says about the side of its normals (the CLI prints it as a note).
+STAND_IN_INFO = EstimateInfo(**{**{f.name: 0.0 for f in dataclasses.fields(EstimateInfo)},
+                                "side": "bulge", "closed": False, "parity_checked": True,
+                                "seconds": {}})
+
+
 class Stand_in:
     made = 0
 
     def __init__(self, **kwargs):
         Stand_in.made += 1
 
-    def estimate(self, points, return_confidence=False):
+    def estimate(self, points, *, return_confidence=False, return_info=False, **side):
         d = points - points.mean(axis=0)
         normals = (d / np.linalg.norm(d, axis=1, keepdims=True)).astype(np.float32)
-        return (normals, np.ones(len(d), np.float32)) if return_confidence else normals
+        out = [normals] + [np.ones(len(d), np.float32)] * return_confidence + [STAND_IN_INFO] * return_info
+        return out[0] if len(out) == 1 else tuple(out)
 
 
 @pytest.fixture(autouse=True)
@@ -161,7 +170,7 @@ def test_full_disk_says_no_space_left_on_device(tmp_path, capsys, monkeypatch, n
         return fd, tmp
 
     monkeypatch.setattr(tempfile, "mkstemp", mkstemp_on_full_disk)
-    assert run(tmp_path / "in.xyz", "-o", tmp_path / name) == 1
+    assert run(tmp_path / "in.xyz", "-o", tmp_path / name, "--quiet") == 1  # no orientation note
     err = error_line(capsys)
     assert f"{tmp_path / name}: cannot write (No space left on device)" in err
     assert sorted(os.listdir(tmp_path)) == ["in.xyz"]
@@ -176,7 +185,7 @@ def test_partial_write_names_the_system_error(tmp_path, capsys, name):
     old_handler = signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # fail the write, not the process
     resource.setrlimit(resource.RLIMIT_FSIZE, (100_000, hard))
     try:
-        code = run(tmp_path / "in.npy", "-o", tmp_path / name)
+        code = run(tmp_path / "in.npy", "-o", tmp_path / name, "--quiet")  # no orientation note
     finally:
         resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))
         signal.signal(signal.SIGXFSZ, old_handler)

@@ -9,6 +9,7 @@ tests that need them skip when they are absent.
 
 from __future__ import annotations
 
+import dataclasses
 import datetime
 import os
 import struct
@@ -18,6 +19,7 @@ import numpy as np
 import pytest
 
 from nglo_rt import cli, cli_estimate
+from nglo_rt.orient import EstimateInfo
 
 laspy = pytest.importorskip("laspy")
 
@@ -28,14 +30,21 @@ HEADER_FIELDS = ["version", "system_identifier", "generating_software", "creatio
                  "file_source_id", "uuid", "scales", "offsets"]
 
 
+# What the stand-in says about the side of its normals (the CLI prints it as a note).
+STAND_IN_INFO = EstimateInfo(**{**{f.name: 0.0 for f in dataclasses.fields(EstimateInfo)},
+                                "side": "bulge", "closed": False, "parity_checked": True,
+                                "seconds": {}})
+
+
 class Stand_in:
     def __init__(self, **kwargs):
         pass
 
-    def estimate(self, points, return_confidence=False):
+    def estimate(self, points, *, return_confidence=False, return_info=False, **side):
         d = points - points.mean(axis=0)
         normals = (d / np.linalg.norm(d, axis=1, keepdims=True)).astype(np.float32)
-        return (normals, np.full(len(d), 0.5, np.float32)) if return_confidence else normals
+        out = [normals] + [np.full(len(d), 0.5, np.float32)] * return_confidence + [STAND_IN_INFO] * return_info
+        return out[0] if len(out) == 1 else tuple(out)
 
 
 @pytest.fixture(autouse=True)
