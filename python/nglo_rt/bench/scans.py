@@ -15,8 +15,8 @@ Clouds (:func:`build_clouds`), in five groups
       ``bun_zipper.ply`` triangle's normal; also the four views merged; both randomly
       subsampled (seeded) to the sizes of :data:`FULL` / :data:`QUICK`;
     * ``real LiDAR``: ``simple.las`` (ground = class 2) and ``plane.laz`` (a flat patch: truth
-      its least-squares plane, facing up); the files hold no trajectory, so the sensor is
-      taken 1000 m above the cloud's centre.
+      its least-squares plane, facing up), centred on a whole-metre offset; the files hold no
+      trajectory, so the sensor is taken 1000 m above the cloud's centre.
 
 Methods (:func:`scan_methods`): a target ``f(points, threads, sensors, **params)`` with
 ``sensors`` the (N, 3) per-point sensor positions, returning (N, 3) normals or
@@ -256,6 +256,9 @@ def _lidar_clouds(folder: Path) -> list[ScanCloud]:
             continue
         las = laspy.read(path)
         pts = np.stack([np.asarray(las.x), np.asarray(las.y), np.asarray(las.z)], axis=1).astype(np.float64)
+        # Centred (exactly, on a whole-metre offset): Open3D's PCA sums raw coordinates and loses
+        # the shape at 1e6 m offsets (plane.laz RMSE_U 82 degrees uncentred, 28 centred).
+        pts -= np.round(pts.mean(axis=0))
         sensor = pts.mean(axis=0) + [0.0, 0.0, LIDAR_SENSOR_HEIGHT]
         sensors = np.broadcast_to(sensor, pts.shape).copy()
         if name == "plane.laz":  # a flat patch: truth = its least-squares plane, facing up
