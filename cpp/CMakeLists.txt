@@ -44,6 +44,7 @@ add_library(nglo_rt SHARED
   src/ngl.cpp
   src/ray_parity.cpp
   src/scales.cpp
+  src/sheets.cpp
   src/gvo.cpp
   src/ort_runtime.cpp
 )

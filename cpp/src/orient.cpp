@@ -1,7 +1,11 @@
 #include "orient.hpp"
 
+#include <algorithm>
 #include <cmath>
 #include <stdexcept>
+#include <vector>
+
+#include "sheets.hpp"
 
 namespace nglo::detail {
 
@@ -43,22 +47,57 @@ double vertical_share(const float* normals, std::size_t n) {
   return double(vertical) / double(n);
 }
 
-// Turns the field so that it faces the side the cloud bulges to: on a cap of a sphere, outward
-// normals n satisfy n . (p - c) > 0 at every point p for the cap's centroid c.
-void face_bulge(const double* points, std::size_t n, float* normals) {
-  double c[3] = {0, 0, 0};
+// The side an open scan's parts face. The largest connected part faces the side it bulges to:
+// on a cap of a sphere, outward normals n satisfy n . (p - c) > 0 at every point p for the
+// cap's centroid c. A smaller part (cut off by occlusion) is often too flat, or concave (the
+// inside of an ear), to show a bulge of its own; when the largest part looks like one view (its
+// mean normal is at least kViewLike long), the others face that mean normal, as everything a
+// single sensor sees does; otherwise each faces its own bulge.
+void face_bulge(const double* points, std::size_t n, const std::vector<std::uint32_t>& part,
+                float* normals) {
+  std::uint32_t parts = 0;
+  for (std::uint32_t p : part) parts = std::max(parts, p + 1);
+  std::vector<double> centre(3 * parts, 0.0), bulge(parts, 0.0), mean(3 * parts, 0.0);
+  std::vector<std::size_t> count(parts, 0);
+  for (std::size_t i = 0; i < n; ++i) {
+    ++count[part[i]];
+    for (int d = 0; d < 3; ++d) centre[3 * part[i] + d] += points[3 * i + d];
+  }
+  for (std::uint32_t p = 0; p < parts; ++p)
+    for (int d = 0; d < 3; ++d) centre[3 * p + d] /= double(count[p]);
   for (std::size_t i = 0; i < n; ++i)
-    for (int d = 0; d < 3; ++d) c[d] += points[3 * i + d] / double(n);
-  double sum = 0;
+    for (int d = 0; d < 3; ++d) {
+      bulge[part[i]] += normals[3 * i + d] * (points[3 * i + d] - centre[3 * part[i] + d]);
+      mean[3 * part[i] + d] += normals[3 * i + d] / double(count[part[i]]);
+    }
+  const auto main = static_cast<std::uint32_t>(
+      std::max_element(count.begin(), count.end()) - count.begin());
+  const double s_main = bulge[main] < 0 ? -1.0 : 1.0;
+  const double* m = &mean[3 * main];
+  const bool view_like = std::sqrt(m[0] * m[0] + m[1] * m[1] + m[2] * m[2]) >= kViewLike;
+  std::vector<double> side(parts);
+  for (std::uint32_t p = 0; p < parts; ++p) {
+    const double* q = &mean[3 * p];
+    const double towards_main = s_main * (q[0] * m[0] + q[1] * m[1] + q[2] * m[2]);
+    side[p] = p == main ? s_main : view_like ? towards_main : bulge[p];
+  }
   for (std::size_t i = 0; i < n; ++i)
-    for (int d = 0; d < 3; ++d) sum += normals[3 * i + d] * (points[3 * i + d] - c[d]);
-  if (sum < 0) turn_all(normals, n);
+    if (side[part[i]] < 0)
+      for (int d = 0; d < 3; ++d) normals[3 * i + d] = -normals[3 * i + d];
+}
+
+std::vector<std::uint32_t> consistent_sheets(const KnnIndex& index, int threads, float* normals,
+                                             EstimateInfo& info) {
+  std::size_t turned = 0;
+  std::vector<std::uint32_t> part = make_sheets_consistent(index, threads, normals, &turned);
+  info.sheet_turned = double(turned) / double(index.size());
+  return part;
 }
 
 }  // namespace
 
-void apply_side_rule(const double* points, std::size_t n, const EstimateOptions& options,
-                     float* normals, EstimateInfo& info) {
+void apply_side_rule(const double* points, std::size_t n, const KnnIndex& index, int threads,
+                     const EstimateOptions& options, float* normals, EstimateInfo& info) {
   info.vertical_share = vertical_share(normals, n);
   info.turned = 0;
   switch (options.orient) {
@@ -68,6 +107,7 @@ void apply_side_rule(const double* points, std::size_t n, const EstimateOptions&
     case Orient::Direction: {
       const double* v = options.direction;
       info.side = SideRule::Direction;
+      consistent_sheets(index, threads, normals, info);
       info.turned = face_targets(n, [v](std::size_t, double* t) {
         for (int d = 0; d < 3; ++d) t[d] = v[d];
       }, normals);
@@ -77,6 +117,7 @@ void apply_side_rule(const double* points, std::size_t n, const EstimateOptions&
       const double* s = options.viewpoints;
       const std::size_t stride = options.viewpoint_count == 1 ? 0 : 3;
       info.side = SideRule::Viewpoint;
+      consistent_sheets(index, threads, normals, info);
       info.turned = face_targets(n, [&](std::size_t i, double* t) {
         for (int d = 0; d < 3; ++d) t[d] = s[stride * i + d] - points[3 * i + d];
       }, normals);
@@ -87,14 +128,17 @@ void apply_side_rule(const double* points, std::size_t n, const EstimateOptions&
   }
   if (info.closed || !info.parity_checked) {  // an inside, or too noisy to tell: outward
     info.side = SideRule::Outward;
-  } else if (info.vertical_share >= kTerrainShare) {
+    return;
+  }
+  const std::vector<std::uint32_t> part = consistent_sheets(index, threads, normals, info);
+  if (info.vertical_share >= kTerrainShare) {
     info.side = SideRule::Up;
     info.turned = face_targets(n, [](std::size_t, double* t) {
       t[0] = 0, t[1] = 0, t[2] = 1;
     }, normals);
   } else {
     info.side = SideRule::Bulge;
-    face_bulge(points, n, normals);
+    face_bulge(points, n, part, normals);
   }
 }
 

@@ -4,6 +4,7 @@
 #include <cstddef>
 
 #include "nglo_rt/estimator.hpp"
+#include "nglo_rt/knn.hpp"
 
 namespace nglo::detail {
 
@@ -13,14 +14,19 @@ namespace nglo::detail {
 // Orient::Outward and closed clouds under Orient::Auto keep NGL's outward side. Direction and
 // viewpoint: the whole field is first turned so that most normals face the target, then each
 // normal facing away from it by more than kGrazing (as a cosine) is turned round; normals seen
-// at grazing angles keep the field's side.
-void apply_side_rule(const double* points, std::size_t n, const EstimateOptions& options,
-                     float* normals, EstimateInfo& info);
+// at grazing angles keep the field's side. Under these rules and for open clouds under
+// Orient::Auto the field is first made consistent across each connected sheet (sheets.hpp;
+// `index` holds the points, any scale); then an open terrain-like cloud faces up, and any other
+// open cloud the side it bulges to (see face_bulge in orient.cpp).
+void apply_side_rule(const double* points, std::size_t n, const KnnIndex& index, int threads,
+                     const EstimateOptions& options, float* normals, EstimateInfo& info);
 
 // Normals within this cosine of perpendicular to their target keep the field's side.
 constexpr double kGrazing = 0.1;
 // Auto: an open cloud with at least this share of normals within 30 deg of the z axis is a
 // terrain-like sheet and faces up.
 constexpr double kTerrainShare = 0.5;
+// Auto, open, not terrain-like: the largest part is one view when its mean normal is this long.
+constexpr double kViewLike = 0.3;
 
 }  // namespace nglo::detail

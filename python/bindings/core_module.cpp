@@ -117,6 +117,7 @@ py::tuple estimate(const nglo::Estimator& self, const Points& points, std::uint6
   info["rays_decided"] = r.rays_decided;
   info["vertical_share"] = r.vertical_share;
   info["turned"] = r.turned;
+  info["sheet_turned"] = r.sheet_turned;
   info["ngl_flipped"] = r.ngl.flipped;
   info["outward_vote"] = r.ngl.outward_vote;
   info["parity_flipped"] = r.ngl.parity_flipped;

@@ -32,6 +32,7 @@ class EstimateInfo:
     rays_decided: float
     vertical_share: float
     turned: float
+    sheet_turned: float
     seconds: dict
 
     @classmethod

@@ -66,6 +66,7 @@ struct NGLO_API EstimateInfo {
   double rays_decided = 0;        // share of rays whose parity decided (closed: >= 0.1)
   double vertical_share = 0;      // share of normals within 30 deg of the z axis
   double turned = 0;              // share of normals the side rule turned round point by point
+  double sheet_turned = 0;        // open clouds: share turned to make each connected sheet agree
   NglReport ngl;
   EstimateSeconds seconds;
 };

@@ -1,0 +1,217 @@
+"""The side rules of estimate(): orient="auto" | "outward" | "up" | a direction, viewpoint=."""
+
+from __future__ import annotations
+
+import ctypes
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+import nglo_rt
+from nglo_rt import _paths
+from synthetic_shapes import torus
+
+
+def _cap(n, rng, *, radius=1.0, max_polar=np.radians(70), centre=(0.0, 0.0, 0.0)):
+    """Points on a spherical cap around +z (an open single view of a ball) and outward normals."""
+    z = rng.uniform(np.cos(max_polar), 1, n)  # uniform by area
+    phi = rng.uniform(0, 2 * np.pi, n)
+    s = np.sqrt(1 - z * z)
+    normal = np.stack([s * np.cos(phi), s * np.sin(phi), z], 1)
+    return radius * normal + centre, normal
+
+
+def _terrain(n, rng):
+    """A smooth height field over [0, 10]^2 with its upward normals."""
+    xy = rng.uniform(0, 10, (n, 2))
+    z = 0.6 * np.sin(0.7 * xy[:, 0]) * np.cos(0.5 * xy[:, 1])
+    gx = 0.6 * 0.7 * np.cos(0.7 * xy[:, 0]) * np.cos(0.5 * xy[:, 1])
+    gy = -0.6 * 0.5 * np.sin(0.7 * xy[:, 0]) * np.sin(0.5 * xy[:, 1])
+    normal = np.stack([-gx, -gy, np.ones(n)], 1)
+    return np.column_stack([xy, z]), normal / np.linalg.norm(normal, axis=1, keepdims=True)
+
+
+def _side(est, truth):
+    return np.sum(est * truth, axis=1) > 0
+
+
+def test_viewpoint_faces_the_sensor():
+    rng = np.random.default_rng(0)
+    pts, truth = _cap(3000, rng)
+    sensor = np.array([0.3, -0.2, 4.0])
+    normals = nglo_rt.estimate(pts, viewpoint=sensor, refine=False, num_threads=2)
+    assert _side(normals, truth).mean() >= 0.995
+    facing = np.sum(normals * (sensor - pts), axis=1) > 0
+    assert facing.mean() >= 0.995
+
+
+def test_viewpoint_from_inside_turns_every_normal_inward():
+    rng = np.random.default_rng(1)
+    pts, truth = _cap(3000, rng)
+    normals = nglo_rt.estimate(pts, viewpoint=(0, 0, 0), refine=False, num_threads=2)
+    assert (~_side(normals, truth)).mean() >= 0.995
+
+
+def test_per_point_viewpoints():
+    # Two caps: one seen from outside, one from inside; no single position serves both.
+    rng = np.random.default_rng(2)
+    a, na = _cap(1500, rng, centre=(-3, 0, 0))
+    b, nb = _cap(1500, rng, centre=(3, 0, 0))
+    pts = np.vstack([a, b])
+    sensors = np.vstack([np.tile([-3, 0, 5.0], (1500, 1)), np.tile([3, 0, 0.0], (1500, 1))])
+    normals = nglo_rt.estimate(pts, viewpoint=sensors, refine=False, num_threads=2)
+    assert _side(normals[:1500], na).mean() >= 0.995
+    assert (~_side(normals[1500:], nb)).mean() >= 0.995
+
+
+def test_orient_up_on_terrain():
+    rng = np.random.default_rng(3)
+    pts, truth = _terrain(4000, rng)
+    normals, info = nglo_rt.estimate(pts, orient="up", refine=False, num_threads=2,
+                                     return_info=True)
+    assert info.side == "direction"
+    assert np.all(normals[:, 2] > 0)
+
+
+def test_orient_direction_is_rotation_equivariant():
+    rng = np.random.default_rng(4)
+    pts, truth = _terrain(4000, rng)
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    rot = q * np.sign(np.linalg.det(q))
+    up = rot @ [0, 0, 1.0]
+    normals = nglo_rt.estimate(pts @ rot.T, orient=up, refine=False, num_threads=2)
+    assert np.all(normals @ up > 0)
+    assert _side(normals, truth @ rot.T).mean() == 1.0
+
+
+def test_auto_faces_closed_shapes_outward():
+    pts, truth = torus(3000, np.random.default_rng(5))
+    normals, info = nglo_rt.estimate(pts, refine=False, num_threads=2, return_info=True)
+    assert info.side == "outward" and info.closed
+    assert _side(normals, truth).mean() >= 0.99
+    np.testing.assert_array_equal(normals, nglo_rt.estimate(pts, orient="outward", refine=False,
+                                                            num_threads=2))
+
+
+def test_auto_faces_terrain_up():
+    rng = np.random.default_rng(6)
+    pts, truth = _terrain(4000, rng)
+    for refine in (False, True):
+        normals, info = nglo_rt.estimate(pts, refine=refine, num_threads=2, return_info=True)
+        assert info.side == "up" and not info.closed
+        assert (normals[:, 2] > 0).mean() >= 0.99
+
+
+@pytest.mark.parametrize("seed", [7, 8])
+def test_auto_faces_an_open_view_to_its_bulge(seed):
+    rng = np.random.default_rng(seed)
+    pts, truth = _cap(4000, rng, max_polar=np.radians(80))
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    rot = q * np.sign(np.linalg.det(q))  # not terrain-like: any direction
+    pts, truth = pts @ rot.T * 7 + [3, -1, 2], truth @ rot.T
+    normals, info = nglo_rt.estimate(pts, refine=False, num_threads=2, return_info=True)
+    assert info.side in ("bulge", "up")  # a cap facing near +z may look like terrain
+    assert _side(normals, truth).mean() >= 0.99
+
+
+def test_auto_open_view_with_a_detached_concave_part():
+    # A single view of a ball and, apart from it, a small concave dish facing the same sensor
+    # (like the inside of an ear cut off by occlusion): both must face the sensor's side.
+    rng = np.random.default_rng(9)
+    ball, nball = _cap(4000, rng, max_polar=np.radians(75))
+    cap, _ = _cap(500, rng, radius=0.5, max_polar=np.radians(50))
+    dish = -cap + [2.2, 0, 0.2]  # point-reflected cap: a bowl opening towards +z, beside the ball
+    normals = nglo_rt.estimate(np.vstack([ball, dish]), refine=False, num_threads=2)
+    assert _side(normals[:4000], nball).mean() >= 0.99
+    assert (normals[4000:, 2] > 0).mean() >= 0.95  # the bowl's inside, seen from above, faces up
+
+
+def test_open_sheet_is_consistent_with_its_neighbours():
+    rng = np.random.default_rng(10)
+    pts, truth = _cap(5000, rng, max_polar=np.radians(85))
+    pts = pts + rng.normal(scale=0.004, size=pts.shape)
+    normals = nglo_rt.estimate(pts, refine=False, num_threads=2)
+    side = np.where(_side(normals, truth), 1, -1)
+    _, nb = cKDTree(pts).query(pts, 17)
+    agree = side == np.sign(np.median(side[nb[:, 1:]], axis=1) + 0.5)
+    assert agree.mean() >= 0.99
+
+
+def test_side_rules_are_deterministic_across_threads():
+    rng = np.random.default_rng(11)
+    pts, _ = _cap(3000, rng)
+    for kw in ({}, {"orient": "up"}, {"viewpoint": (0, 0, 3)}):
+        one = nglo_rt.estimate(pts, refine=False, num_threads=1, **kw)
+        np.testing.assert_array_equal(one, nglo_rt.estimate(pts, refine=False, num_threads=3, **kw))
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"viewpoint": (1, 2)}, "viewpoint"),
+    ({"viewpoint": np.zeros((7, 3))}, "one per point"),
+    ({"viewpoint": (0, np.nan, 1)}, "non-finite"),
+    ({"viewpoint": (0, 0, 1), "orient": "up"}, "either viewpoint or orient"),
+    ({"orient": (0, 0, 0)}, "not all zero"),
+    ({"orient": (0, np.inf, 1)}, "finite"),
+    ({"orient": "sideways"}, "orient must be"),
+    ({"orient": (1, 2)}, "3 finite numbers"),
+])
+def test_bad_orientation_options_are_clear_errors(kwargs, match):
+    pts, _ = _cap(600, np.random.default_rng(0))
+    with pytest.raises(ValueError, match=match):
+        nglo_rt.estimate(pts, refine=False, **kwargs)
+
+
+class _Options(ctypes.Structure):
+    _fields_ = [("struct_size", ctypes.c_size_t), ("seed", ctypes.c_uint64),
+                ("orient", ctypes.c_int), ("direction", ctypes.c_double * 3),
+                ("viewpoints", ctypes.c_void_p), ("viewpoint_count", ctypes.c_size_t),
+                ("cancel", ctypes.c_void_p)]
+
+
+class _Info(ctypes.Structure):
+    _fields_ = [("side", ctypes.c_char_p), ("closed", ctypes.c_int),
+                ("rays_decided", ctypes.c_double), ("turned", ctypes.c_double)]
+
+
+def test_c_api_side_rules_equal_python():
+    from nglo_rt.gvo import MODELS_DIR, onnxruntime_library
+
+    lib = ctypes.CDLL(str(_paths.library_dir() / "libnglo_rt.so"))
+    lib.nglo_last_error.restype = ctypes.c_char_p
+    est = ctypes.c_void_p()
+    assert lib.nglo_estimator_create(str(MODELS_DIR).encode(), str(onnxruntime_library()).encode(),
+                                     2, ctypes.byref(est)) == 0, lib.nglo_last_error()
+    try:
+        rng = np.random.default_rng(12)
+        pts, _ = _cap(1200, rng)
+        sensor = np.array([[0.0, 0.5, 3.0]])
+        for orient, extra, py_kw in [(0, None, {}), (2, (0, 0, -1.0), {"orient": (0, 0, -1.0)}),
+                                     (3, sensor, {"viewpoint": sensor[0]})]:
+            opts = _Options()
+            lib.nglo_estimate_options_init(ctypes.byref(opts))
+            opts.orient, opts.seed = orient, 5
+            if orient == 2:
+                opts.direction[:] = extra
+            if orient == 3:
+                opts.viewpoints, opts.viewpoint_count = extra.ctypes.data, 1
+            out = np.zeros((len(pts), 3), np.float32)
+            info = _Info()
+            status = lib.nglo_estimate_ex(est, pts.ctypes.data_as(ctypes.c_void_p),
+                                          ctypes.c_size_t(len(pts)), ctypes.byref(opts),
+                                          out.ctypes.data_as(ctypes.c_void_p), None,
+                                          ctypes.byref(info))
+            assert status == 0, lib.nglo_last_error()
+            expected, py_info = nglo_rt.estimate(pts, seed=5, num_threads=2, return_info=True,
+                                                 **py_kw)
+            np.testing.assert_array_equal(out, expected)
+            assert info.side.decode() == py_info.side
+        opts = _Options()
+        lib.nglo_estimate_options_init(ctypes.byref(opts))
+        opts.orient = 7
+        status = lib.nglo_estimate_ex(est, pts.ctypes.data_as(ctypes.c_void_p),
+                                      ctypes.c_size_t(len(pts)), ctypes.byref(opts),
+                                      out.ctypes.data_as(ctypes.c_void_p), None, None)
+        assert status == 1 and b"orient" in lib.nglo_last_error()
+    finally:
+        lib.nglo_estimator_destroy(est)
