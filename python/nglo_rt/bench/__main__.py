@@ -30,6 +30,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     mem = sub.add_parser("memory", help="peak memory of estimate() on large clouds (fresh process each)")
     mem.add_argument("--sizes", type=_int_list, default=[100_000, 2_000_000], metavar="N,N,...")
     mem.add_argument("--threads", type=int, default=2)
+    prof = sub.add_parser("profile", help="seconds per pipeline stage for several cloud sizes")
+    prof.add_argument("--sizes", type=_int_list, default=[5000, 100_000, 1_000_000], metavar="N,N,...")
+    prof.add_argument("--threads", type=int, default=2)
+    prof.add_argument("--repeats", type=int, default=3, help="warm calls per size (median)")
     _sized(sub, "gvo-selection", "GVO selection variants: accuracy vs candidates vs time")
     _sized(sub, "confidence", "how well GVO's confidence ranks large errors")
     args = p.parse_args(argv)
@@ -46,6 +50,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         print(latency_table(n_points=args.points, threads=args.threads, repeats=args.repeats,
                             batch=args.batch))
+    elif args.which == "profile":
+        from .profile import profile_table
+
+        print(profile_table(sizes=args.sizes, threads=args.threads, repeats=args.repeats))
     elif args.which == "memory":
         from .latency import memory_table
 
