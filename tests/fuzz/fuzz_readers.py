@@ -1,0 +1,69 @@
+"""atheris harness for the point-cloud readers of nglo_rt.fileio.
+
+Usage: python fuzz_readers.py FORMAT [libFuzzer options] [CORPUS_DIR ...]
+FORMAT is one of ply, text, npy, las (see EXTENSIONS). Each input is written to a file with that
+format's extension and read with ``read_cloud``. The reader must either return a cloud that
+keeps PointCloud's promises or raise CloudFileError; any other exception is a finding (atheris
+reports it as a crash), and so are hangs (-timeout) and huge allocations (-rss_limit_mb).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import tempfile
+
+import atheris
+import numpy as np  # not instrumented: its Python layer is not what is tested
+
+# One harness per reader: PLY covers the ASCII and binary readers (both seeded), text covers
+# .xyz/.txt/.csv (one reader), las covers LAS and LAZ (laspy detects compression from the header).
+EXTENSIONS = {"ply": ".ply", "text": ".xyz", "npy": ".npy", "las": ".las"}
+
+with atheris.instrument_imports(include=["nglo_rt", "laspy"]):
+    import laspy  # noqa: F401  (imported here so that its parsing code is instrumented)
+
+    from nglo_rt import fileio
+
+
+def check_cloud(cloud: fileio.PointCloud) -> None:
+    """What a successful read promises: (N, 3) float64 points, N >= 1, and (N,) attributes."""
+    p = cloud.points
+    assert isinstance(p, np.ndarray) and p.dtype == np.float64, p.dtype
+    assert p.ndim == 2 and p.shape[1] == 3 and p.shape[0] >= 1, p.shape
+    for name, a in cloud.attributes.items():
+        assert a.shape == (p.shape[0],), (name, a.shape)
+        assert name not in ("x", "y", "z"), name
+
+
+def make_target(path: str):
+    def test_one_input(data: bytes) -> None:
+        with open(path, "wb") as f:
+            f.write(data)
+        try:
+            cloud = fileio.read_cloud(path)
+        except fileio.CloudFileError:
+            return
+        check_cloud(cloud)
+
+    return test_one_input
+
+
+def main(argv: list[str]) -> None:
+    if len(argv) < 2 or argv[1] not in EXTENSIONS:
+        sys.exit(f"usage: {argv[0]} {{{','.join(EXTENSIONS)}}} [libFuzzer options] [corpus ...]")
+    fmt = argv[1]
+    # tmpfs when there is one: every input is written to disk once
+    tmp = tempfile.mkdtemp(prefix=f"fuzz_{fmt}_", dir="/dev/shm" if os.path.isdir("/dev/shm") else None)
+    path = os.path.join(tmp, "input" + EXTENSIONS[fmt])
+    try:
+        atheris.Setup([argv[0]] + argv[2:], make_target(path))
+        atheris.Fuzz()
+    finally:
+        for name in os.listdir(tmp):
+            os.unlink(os.path.join(tmp, name))
+        os.rmdir(tmp)
+
+
+if __name__ == "__main__":
+    main(sys.argv)
