@@ -1,16 +1,22 @@
 #!/usr/bin/env bash
-# A long fuzz campaign: every harness for MINUTES, two at a time at the lowest CPU priority,
-# each restarted after a finding (the artifact is kept) until its time is used.
+# A long fuzz campaign: each harness (default: all) for MINUTES, two at a time at the lowest
+# CPU priority, each restarted after a finding (the artifact is kept) until its time is used.
 #
-#   tests/fuzz/campaign.sh MINUTES
+#   tests/fuzz/campaign.sh MINUTES [HARNESS ...]
 #
 # Builds first (as run_fuzzers.sh does). Per harness and run: build/fuzz/logs/<h>.<run>.log;
-# summary lines (executions, coverage, corpus, findings) in build/fuzz/campaign.txt.
+# summary lines (executions, coverage, corpus, findings) appended to build/fuzz/campaign.txt.
+# Timeouts are scaled by 10 (FUZZ_TIMEOUT_MULT) as a niced run on a busy machine gets little CPU;
+# re-run each timeout artifact alone to tell a hang from starvation.
 set -uo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 root="$(cd "$here/../.." && pwd)"
 out="$root/build/fuzz"
-minutes="${1:?usage: campaign.sh MINUTES}"
+minutes="${1:?usage: campaign.sh MINUTES [HARNESS ...]}"
+shift
+harnesses=("$@")
+[ ${#harnesses[@]} -gt 0 ] || harnesses=(c_api ngl ply text npy las)
+export FUZZ_TIMEOUT_MULT="${FUZZ_TIMEOUT_MULT:-10}"
 if [ "${FUZZ_NO_BUILD:-0}" != 1 ]; then
   "$here/build_c_api_fuzzer.sh" || exit 1
   "${PYTHON:-python3}" "$here/make_seeds.py" "$out/seeds" || exit 1
@@ -33,9 +39,12 @@ one() {  # harness: runs until MINUTES are used, restarting after findings
     >>"$out/campaign.txt"
 }
 
-: >"$out/campaign.txt"
 lane() { for h in "$@"; do one "$h"; done; }
-lane c_api ply npy &
-lane ngl text las &
+a=() b=()
+for i in "${!harnesses[@]}"; do
+  if [ $((i % 2)) = 0 ]; then a+=("${harnesses[$i]}"); else b+=("${harnesses[$i]}"); fi
+done
+lane "${a[@]}" &
+[ ${#b[@]} -gt 0 ] && lane "${b[@]}" &
 wait
 cat "$out/campaign.txt"

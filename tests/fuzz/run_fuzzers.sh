@@ -27,14 +27,16 @@ mkdir -p "$out/artifacts" "$out/logs"
 
 # -timeout: one input taking longer is a hang; -rss_limit_mb: a small input must not need
 # more (libFuzzer also reports a single malloc above it). NGL runs 1200 Adam steps per input.
+# The timeouts are wall-clock: FUZZ_TIMEOUT_MULT=N scales them on a machine busy with other work.
+mult="${FUZZ_TIMEOUT_MULT:-1}"
 common=(-max_total_time="$seconds" -print_final_stats=1 -rss_limit_mb=1536)
 failed=()
 for h in "${harnesses[@]}"; do
   case "$h" in
-    ply|text|npy|las) cmd=("$PYTHON" "$here/fuzz_readers.py" "$h" -timeout=10 -max_len=8192)
+    ply|text|npy|las) cmd=("$PYTHON" "$here/fuzz_readers.py" "$h" -timeout=$((10 * mult)) -max_len=8192)
                       seeds="$out/seeds/$h" ;;
-    c_api) cmd=("$out/c_api_fuzzer" -timeout=10); seeds="$out/seeds/c_api" ;;
-    ngl) cmd=("$out/ngl_fuzzer" -timeout=120); seeds="$out/seeds/c_api" ;;
+    c_api) cmd=("$out/c_api_fuzzer" -timeout=$((10 * mult))); seeds="$out/seeds/c_api" ;;
+    ngl) cmd=("$out/ngl_fuzzer" -timeout=$((120 * mult))); seeds="$out/seeds/c_api" ;;
     *) echo "unknown harness '$h'" >&2; exit 2 ;;
   esac
   corpus="$out/corpus/$h"
