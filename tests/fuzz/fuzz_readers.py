@@ -44,6 +44,8 @@ def make_target(path: str):
             cloud = fileio.read_cloud(path)
         except fileio.CloudFileError:
             return
+        finally:  # libFuzzer ends the process with exit(): nothing is left behind but a crash's
+            os.unlink(path)
         check_cloud(cloud)
 
     return test_one_input
@@ -53,16 +55,11 @@ def main(argv: list[str]) -> None:
     if len(argv) < 2 or argv[1] not in EXTENSIONS:
         sys.exit(f"usage: {argv[0]} {{{','.join(EXTENSIONS)}}} [libFuzzer options] [corpus ...]")
     fmt = argv[1]
-    # tmpfs when there is one: every input is written to disk once
-    tmp = tempfile.mkdtemp(prefix=f"fuzz_{fmt}_", dir="/dev/shm" if os.path.isdir("/dev/shm") else None)
-    path = os.path.join(tmp, "input" + EXTENSIONS[fmt])
-    try:
-        atheris.Setup([argv[0]] + argv[2:], make_target(path))
-        atheris.Fuzz()
-    finally:
-        for name in os.listdir(tmp):
-            os.unlink(os.path.join(tmp, name))
-        os.rmdir(tmp)
+    shm = "/dev/shm" if os.path.isdir("/dev/shm") else None  # every input is written to a file
+    fd, path = tempfile.mkstemp(prefix=f"fuzz_{fmt}_", suffix=EXTENSIONS[fmt], dir=shm)
+    os.close(fd)
+    atheris.Setup([argv[0]] + argv[2:], make_target(path))
+    atheris.Fuzz()
 
 
 if __name__ == "__main__":
