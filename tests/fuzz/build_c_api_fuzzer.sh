@@ -4,12 +4,13 @@
 # build/fuzz/c_api_fuzzer (kNN, PCA) and build/fuzz/ngl_fuzzer (NGL).
 # Needs clang and libFuzzer (Debian: apt-get install clang libclang-rt-dev), libnanoflann-dev and
 # the onnxruntime headers (.ci/get-onnxruntime-headers).
-# NGLO_RT_SRC=DIR builds the core from another checkout (e.g. a `git archive` of a commit).
+# NGLO_RT_SRC=DIR builds the core from another checkout (e.g. a `git archive` of a commit);
+# FUZZ_OUT=DIR builds into DIR instead of build/fuzz.
 set -euo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 root="$(cd "$here/../.." && pwd)"
 src="${NGLO_RT_SRC:-$root}"
-out="$root/build/fuzz"
+out="${FUZZ_OUT:-$root/build/fuzz}"
 CXX="${CXX_FUZZ:-clang++}"
 log="$out/build.log"
 mkdir -p "$out"
