@@ -86,7 +86,8 @@ def test_grazing_hits_are_dropped(sphere):
         d = (sc.clean - sc.sensors) / sc.ranges[:, None]
         incidence = np.degrees(np.arccos(np.clip(-np.einsum("ij,ij->i", d, sc.normals), -1, 1)))
         assert incidence.max() <= limit + 1e-9
-    assert len(_view(sphere, sensor, max_incidence_deg=60.0)) < len(_view(sphere, sensor, max_incidence_deg=80.0))
+    counts = [len(_view(sphere, sensor, max_incidence_deg=x)) for x in (60.0, 80.0)]
+    assert counts[0] < counts[1]
 
 
 def test_noise_is_along_the_ray_and_grows_with_range(sphere):

@@ -202,12 +202,14 @@ def probe_cgal(**_: Any) -> None:
     from CGAL.CGAL_Point_set_3 import Point_set_3  # noqa: F401
 
 
-def _cgal_fit_mst(points: np.ndarray, fit: str, k: int, k_orient: int) -> np.ndarray:
-    """CGAL ``<fit>_estimate_normals(k)`` + ``mst_orient_normals(k_orient)`` (SWIG bindings).
+def _cgal_fit_mst(points: np.ndarray, fit: str, k: int, k_orient: int | None) -> np.ndarray:
+    """CGAL ``<fit>_estimate_normals(k)`` + ``mst_orient_normals(k_orient)`` (SWIG bindings);
+    ``k_orient=None``: the fit alone (unoriented).
 
     An int property keeps each point's input index, so the result is in input
     order even if CGAL reorders or drops points; points without a normal at the
-    end (dropped as unorientable) are returned as NaN (worst error).
+    end (dropped as unorientable: the MST orients only the points its k-NN graph
+    connects to its seed) are returned as NaN (worst error).
     """
     from CGAL import CGAL_Point_set_processing_3 as psp
     from CGAL.CGAL_Kernel import Point_3
@@ -219,7 +221,8 @@ def _cgal_fit_mst(points: np.ndarray, fit: str, k: int, k_orient: int) -> np.nda
     for i, (x, y, z) in enumerate(np.asarray(points, np.float64).tolist()):
         index.set(ps.insert(Point_3(x, y, z)), i)
     getattr(psp, f"{fit}_estimate_normals")(ps, int(k))
-    psp.mst_orient_normals(ps, int(k_orient))
+    if k_orient is not None:
+        psp.mst_orient_normals(ps, int(k_orient))
     out = np.full((len(points), 3), np.nan)
     nmap = ps.normal_map()
     for h in ps.indices():

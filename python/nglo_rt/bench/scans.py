@@ -385,7 +385,20 @@ def scan_methods(*, camera_ks: Sequence[int] = (16, 32, 64), mst_ks: Sequence[in
                        {"fn": f"cgal_{fit}_mst", "k": int(k), "k_orient": int(cgal_k_orient)},
                        probe="nglo_rt.bench.methods:probe_cgal", kind="peer",
                        family=("PCA+MST|" if fit == "pca" else "") + "classical fit") for k in cgal_ks]
+        # The fit alone: CGAL's MST drops the points it cannot reach (occlusion islands of a
+        # scan), which would count against the fit's unoriented accuracy.
+        out += [Method(f"CGAL {fit if fit == 'jet' else 'PCA'} k={k} fit only", t + "m_cgal_fit",
+                       {"fit": fit, "k": int(k)}, probe="nglo_rt.bench.methods:probe_cgal", kind="peer",
+                       family="classical fit", oriented=False)
+                for k in cgal_ks]
     return out
+
+
+def m_cgal_fit(points: np.ndarray, threads: int, sensors: np.ndarray, *, fit: str, k: int) -> np.ndarray:
+    """CGAL ``pca_estimate_normals`` / ``jet_estimate_normals`` alone (unoriented)."""
+    from .methods import _cgal_fit_mst
+
+    return _cgal_fit_mst(points, fit, k, None)
 
 
 def _families(method: Method | dict) -> list[str]:
@@ -580,7 +593,8 @@ def run_scans(clouds: Sequence[ScanCloud], methods: Sequence[Method], *, threads
     if log_dir is not None:
         Path(log_dir).mkdir(parents=True, exist_ok=True)
     info = {m.name: {"name": m.name, "target": m.target, "params": dict(m.params), "kind": m.kind,
-                     "family": m.family, "available": None, "reason": "", "versions": {}} for m in methods}
+                     "family": m.family, "oriented": m.oriented, "available": None, "reason": "",
+                     "versions": {}} for m in methods}
     workers: dict[str, _Worker] = {}
     records: list[dict] = []
     progress = None
@@ -608,7 +622,8 @@ def run_scans(clouds: Sequence[ScanCloud], methods: Sequence[Method], *, threads
                 limit = timeout if m.timeout is None else float(m.timeout)
                 res = (w.call(cloud, limit) if w.ready
                        else {"status": "crashed", "error": f"worker restart failed: {w.reason}"})
-                rec = {"method": m.name, "cloud": cloud.name, "group": cloud.group, "n_points": cloud.n_points,
+                rec = {"method": m.name, "cloud": cloud.name, "group": cloud.group,
+                       "n_points": cloud.n_points,
                        "status": res["status"], "error": res.get("error"), "timeout_s": limit,
                        "seconds": None, "seconds_per_100k": None, "info": res.get("info") or {}}
                 if res["status"] == "ok":
@@ -731,8 +746,11 @@ def _group_table(result: ScanResult, group: str) -> list[str]:
             continue
         recs = [r for r in result.records if r["method"] == m["name"] and r["cloud"] in set(names)]
         ok = [r for r in recs if r["status"] == "ok"]
-        cells = [m["name"]]
+        cells = [m["name"] + ("" if m.get("oriented", True) else " †")]
         for k in keys:
+            if k != "rmse_u" and not m.get("oriented", True):
+                cells.append("—")  # an unoriented fit: its signs are arbitrary
+                continue
             cells.append(_f(_mean(_values(result, m["name"], k, names).values()), 2, k in _PERCENT))
         cells.append(_f(_mean(r["seconds_per_100k"] for r in ok), 2))
         cells.append(f"{len(ok)}/{len(names)}")
@@ -759,7 +777,8 @@ def _summary(result: ScanResult) -> list[str]:
     scans = _scope_clouds(result, kinds=("single", "merged"), key="rmse_o")
     ref = _best(result, "PCA+MST", "rmse_o_flip", scans)
     for n in auto:
-        va, vb = _values(result, n, "rmse_o", scans), _values(result, ref, "rmse_o_flip", scans) if ref else {}
+        va = _values(result, n, "rmse_o", scans)
+        vb = _values(result, ref, "rmse_o_flip", scans) if ref else {}
         common = sorted(set(va) & set(vb))
         r = _mean(va[c] for c in common) / _mean(vb[c] for c in common) if common else math.nan
         cons = _values(result, n, "consistency", scans)
@@ -773,10 +792,13 @@ def _summary(result: ScanResult) -> list[str]:
         r, c = _ratio(result, n, ref, "rmse_u", truth) if ref else (math.nan, 0)
         rows.append(["all scans with truth", n, f"RMSE_U / {ref}: {_f(r, 3)}", "<= 0.9", f"{c}/{len(truth)}"])
     terrain = _scope_clouds(result, kinds=("aerial",), key="up")
-    for n in auto + [m["name"] for m in result.methods if m["available"] and m["name"].startswith("CGAL PCA")]:
+    cgal_mst = [m["name"] for m in result.methods if m["available"] and m["name"].startswith("CGAL PCA")
+                and "MST" in m["name"]]
+    for n in (auto + cgal_mst) if terrain else []:
         up = _values(result, n, "up", terrain)
         rows.append(["terrain-like (aerial)", n, f"ground + roofs up {_f(_mean(up.values()), 2, True)} % "
-                     f"(min {_f(min(up.values(), default=math.nan), 2, True)} %)", ">= 99 %" if n in auto else "",
+                     f"(min {_f(min(up.values(), default=math.nan), 2, True)} %)",
+                     ">= 99 %" if n in auto else "",
                      f"{len(up)}/{len(terrain)}"])
     lines = ["", "## Summary against the targets of issue 15", "",
              "Ratios: method mean / reference mean over the clouds both finished; the reference is the "
@@ -802,14 +824,16 @@ def _side_decisions(result: ScanResult) -> list[str]:
 def markdown_report(result: ScanResult) -> str:
     cfg = result.config
     n = len(result.clouds)
+    own = ", ".join(f"{t:g} s for {k}" for k, t in cfg["method_timeouts"].items())
     lines = ["# nglo_rt scan benchmark", "",
              f"{n} clouds; {cfg['threads']} threads per method; timeout {cfg['timeout']:g} s per method and "
-             f"cloud ({', '.join(f'{t:g} s for {k}' for k, t in cfg['method_timeouts'].items()) or 'none own'}); "
+             f"cloud ({own or 'none own'}); "
              f"run wall time {result.wall_seconds / 60:.1f} min.", "",
              "Cells: mean over the clouds of the group the method finished. RMSE in degrees; RMSE_O as "
              "predicted; RMSE_O flip: each cloud's field negated when that is better; true side: "
              "n_est . n_true > 0; consistency: the side agrees with the majority of the 16 nearest "
-             "neighbours; up: ground and roof points with n_z > 0; s/100k: seconds per 100k points."]
+             "neighbours; up: ground and roof points with n_z > 0; s/100k: seconds per 100k points. "
+             "†: unoriented (the fit alone: RMSE_U only)."]
     for g in GROUPS:
         if any(c["group"] == g for c in result.clouds):
             lines += _group_table(result, g)
