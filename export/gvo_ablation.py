@@ -28,7 +28,7 @@ from nglo_rt.bench import datasets
 
 from .gvo_data import FIELDS, ScaleSet, add_examples, cached_scale_set
 from .gvo_model import GvoNet, GvoShape
-from .gvo_train import VAL_SHAPES, fit
+from .gvo_train import VAL_SHAPES, fit, split_held_out
 
 S = len(_core.GVO_DEFAULTS["scales"])
 OWN = _core.GVO_DEFAULTS["features"] - _core.GVO_DEFAULTS["candidates"] + 1  # before the pairwise terms
@@ -110,9 +110,7 @@ def main(argv=None) -> int:
     torch.set_num_threads(args.threads)
     data = cached_scale_set(Path(args.data_cache), per_cloud=1200, seed=args.seed, mesh_dir=None,
                             threads=args.threads)
-    shape_of = np.array([n.split("/")[0] for n in data.names])
-    is_val = np.isin(shape_of[data.cloud], VAL_SHAPES)
-    train_all, val_all = data.subset(~is_val), data.subset(is_val)
+    train_all, val_all = split_held_out(data)  # the held-out column: their closed clouds
     t = time.time()
     bench_all = bench_set(args.threads)
     print(f"benchmark candidates: {len(bench_all)} points, {time.time() - t:.0f} s", flush=True)

@@ -1,9 +1,19 @@
 """Training examples for GVO from the training meshes (never the benchmark ones).
 
-Clouds come from ``nglo_rt.bench.datasets.load_cloud(split="train")`` in all six benchmark
-categories (same noise levels and density variations) at 100k and 20k points; the candidates
-and features from ``nglo_rt._core.scale_fits``, the code inference runs, guided by NGL's normal
-directions (its multi-scale PCA axis; the guided fits ignore the signs NGL's fit gives them).
+Closed clouds come from ``nglo_rt.bench.datasets.load_cloud(split="train")`` in all six
+benchmark categories (same noise levels and density variations) at 100k and 20k points.
+
+Scan clouds (``scans=True``, the default; :func:`scan_clouds`) come from the virtual scanner
+``nglo_rt.bench.virtual_scans`` run on the same training meshes: per mesh three single views
+from random sensor positions (noise along the ray from clean to high, :data:`SCAN_NOISE`) and
+one merged six-view scan with registration error, plus a few procedural aerial scans of terrain
+and of terrain with box buildings (seeds of their own, never the benchmark's). They bring what
+uniform samples lack: noise along the sensor rays, scan-line density, occlusion edges and open
+borders. Their exact normals are the hit triangles'.
+
+For every cloud the candidates and features come from ``nglo_rt._core.scale_fits``, the code
+inference runs, guided by NGL's normal directions (its multi-scale PCA axis; the guided fits
+ignore the signs NGL's fit gives them).
 """
 
 from __future__ import annotations
@@ -17,6 +27,10 @@ from nglo_rt import _core
 from nglo_rt.bench import datasets
 
 FEATURES_VERSION = "guided-fits-unsigned-1"  # part of the cache key: bump when scale_fits changes
+SCANS_VERSION = "virtual-scans-1"  # part of the cache key when scans=True: bump when the scans change
+
+#: Categories of the scan clouds (the second field of their names).
+SCAN_CATEGORIES = ("scan_single", "scan_merged", "scan_aerial")
 
 
 @dataclasses.dataclass
@@ -51,13 +65,22 @@ class ScaleSet:
 
 def build_scale_set(*, per_cloud: int, sizes: tuple[int, ...] = (100_000, 20_000), seed: int = 0,
                     shapes: list[str] | None = None, mesh_dir: str | None = None, threads: int = 2,
-                    log=print) -> ScaleSet:
+                    scans: bool = True, log=print) -> ScaleSet:
     """``per_cloud`` random points of every training shape x category at the first size,
-    proportionally fewer from smaller clouds."""
+    proportionally fewer from smaller clouds; with ``scans`` also the virtual scans of every
+    shape (:func:`scan_clouds`) and the procedural aerial scans (:func:`terrain_clouds`),
+    :data:`SCAN_ROWS` x as many points per cloud point. The closed clouds' points are the same
+    with or without scans (the scans draw from generators of their own)."""
     shapes = shapes or datasets.list_shapes(mesh_dir=mesh_dir, split="train")
     rng = np.random.default_rng(seed)
     out = {k: [] for k in FIELDS}
     names: list[str] = []
+
+    def add(name: str, points: np.ndarray, normals: np.ndarray, rows: np.ndarray) -> None:
+        add_examples(out, points, rows, normals, threads)
+        out["cloud"].append(np.full(len(rows), len(names), np.int32))
+        names.append(name)
+
     for shape in shapes:
         for category in datasets.CATEGORIES:
             for size in sizes:
@@ -65,11 +88,140 @@ def build_scale_set(*, per_cloud: int, sizes: tuple[int, ...] = (100_000, 20_000
                                             mesh_dir=mesh_dir, split="train")
                 take = min(cloud.n_points, max(1, per_cloud * size // sizes[0]))
                 rows = np.sort(rng.choice(cloud.n_points, size=take, replace=False)).astype(np.int64)
-                add_examples(out, cloud.points, rows, cloud.normals, threads)
-                out["cloud"].append(np.full(take, len(names), np.int32))
-                names.append(f"{shape}/{category}/{size}")
+                add(f"{shape}/{category}/{size}", cloud.points, cloud.normals, rows)
+        if scans:
+            for name, points, normals in scan_clouds(shape, mesh_dir=mesh_dir, seed=seed):
+                add(name, points, normals, scan_rows(len(points), per_cloud, seed, name))
         log(f"  examples: {shape} done ({len(names)} clouds)")
+    if scans:
+        for name, points, normals in terrain_clouds(seed=seed):
+            add(name, points, normals, scan_rows(len(points), per_cloud, seed, name))
+        log(f"  examples: terrains done ({len(names)} clouds)")
     return ScaleSet(*(np.concatenate(out[k]) for k in FIELDS), names)
+
+
+# --------------------------------------------------------------------------- scan clouds
+
+#: Noise along the ray (a, b): sigma = a + b * range, in cloud units (the mesh's bounding-box
+#: diagonal is 1, sensors 1.5-3 diagonals away): about 0.03 %, 0.12 %, 0.25 % and 0.7 % of the
+#: diagonal at the mean range. "med" is the scan benchmark's object noise, "clean" a good laser.
+SCAN_NOISE = {"clean": (2e-5, 1e-4), "low": (1e-4, 5e-4), "med": (2e-4, 1e-3), "high": (5e-4, 3e-3)}
+#: The single views of every mesh: (noise level, ray grid, grazing cut-off in degrees).
+SINGLE_VIEWS = (("clean", "pinhole", 80.0), ("med", "angular", 85.0), ("high", "pinhole", 75.0))
+SINGLE_POINTS = 20_000  # about, per single view
+MERGED_VIEWS = 6  # views of the merged scan, a ring around the mesh
+MERGED_POINTS = 40_000  # about, per merged scan
+MERGED_NOISE = "low"
+REGISTRATION = (0.1, 1e-3)  # per view: rotation std (degrees), translation std per axis
+SENSOR_DISTANCE = (1.5, 3.0)  # sensor distance from the mesh centre, uniform (diagonals)
+FOV_DEG = 32.0
+#: Procedural aerial scans (metres, 80 m squares, three flight lines 120 m up): TERRAINS smooth
+#: terrains and as many with box buildings; terrain I has the range noise AERIAL_NOISE[I % 3].
+TERRAINS = 3
+AERIAL_NOISE = ((0.01, 5e-5), (0.02, 1e-4), (0.05, 2e-4))
+AERIAL_SPACING = 0.5
+#: Example points per scan point, relative to the closed clouds (per_cloud per 100k points).
+SCAN_ROWS = 2.0
+MIN_SCAN_POINTS = 600  # a view (nearly) missing the mesh gives no cloud
+
+
+def scan_rows(n_points: int, per_cloud: int, seed: int, name: str) -> np.ndarray:
+    """The sorted example rows of a scan cloud of ``n_points`` (seeded by its name)."""
+    take = min(n_points, max(1, int(round(SCAN_ROWS * per_cloud * n_points / 100_000))))
+    rng = np.random.default_rng(datasets.stable_seed(seed, "gvo-scan-rows", name))
+    return np.sort(rng.choice(n_points, size=take, replace=False)).astype(np.int64)
+
+
+def normalised_mesh(vertices: np.ndarray, faces: np.ndarray):
+    """A ``virtual_scans.MeshScene`` of the mesh centred on its bounding box with diagonal 1
+    (the frame of ``load_cloud``), wound outward when its signed volume says it is inward."""
+    from nglo_rt.bench import virtual_scans as vs
+
+    v = np.asarray(vertices, np.float64)
+    f = np.asarray(faces, np.int64)
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    v = (v - (lo + hi) / 2) / float(np.linalg.norm(hi - lo))
+    a, b, c = (v[f[:, k]] for k in range(3))
+    if np.einsum("ij,ij->", a, np.cross(b, c)) < 0:
+        f = f[:, ::-1]
+    return vs.MeshScene(v, np.ascontiguousarray(f))
+
+
+def _grid_width(mesh, sensors: np.ndarray, n_points: int, grid: str, max_incidence: float) -> int:
+    """Grid width (= height) giving about ``n_points`` hits per view, from 96 x 96 trial casts."""
+    from nglo_rt.bench import virtual_scans as vs
+
+    hits = [len(vs.scan_view(mesh, s, target=(0, 0, 0), fov_deg=FOV_DEG, width=96, height=96, grid=grid,
+                             noise=vs.RangeNoise(0.0, 0.0), max_incidence_deg=max_incidence))
+            for s in np.atleast_2d(sensors)]
+    share = max(float(np.mean(hits)), 1.0) / 96 ** 2
+    return int(np.clip(np.ceil(np.sqrt(n_points / share)), 32, 1400))
+
+
+def mesh_scans(mesh, tag: str, *, seed: int = 0, single_points: int = SINGLE_POINTS,
+               merged_points: int = MERGED_POINTS) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    """(name, points (N, 3) float64, exact normals (N, 3) float64) of the scans of a normalised
+    mesh (:func:`normalised_mesh`): the :data:`SINGLE_VIEWS`, each from a random sensor
+    position, and a :data:`MERGED_VIEWS`-view scan from a ring of sensors, each view
+    misregistered by :data:`REGISTRATION`. Names ``TAG/scan_single/viewV-NOISE`` and
+    ``TAG/scan_merged/mergedV-NOISE``. Deterministic for a given tag and seed."""
+    from nglo_rt.bench import virtual_scans as vs
+
+    out = []
+    rng = np.random.default_rng(datasets.stable_seed(seed, "gvo-train-scan", tag))
+    for v, (level, grid, max_inc) in enumerate(SINGLE_VIEWS):
+        sensor = vs.look_at_sensors(1, distance=float(rng.uniform(*SENSOR_DISTANCE)),
+                                    elevation_deg=(-30.0, 70.0), seed=int(rng.integers(2 ** 31)))[0]
+        width = _grid_width(mesh, sensor, single_points, grid, max_inc)
+        sc = vs.scan_view(mesh, sensor, target=(0, 0, 0), fov_deg=FOV_DEG, width=width, height=width,
+                          grid=grid, noise=vs.RangeNoise(*SCAN_NOISE[level]), max_incidence_deg=max_inc,
+                          seed=int(rng.integers(2 ** 31)), view=v)
+        if len(sc) >= MIN_SCAN_POINTS:
+            out.append((f"{tag}/scan_single/view{v}-{level}", sc.points, sc.normals))
+    ring = vs.look_at_sensors(MERGED_VIEWS, distance=float(rng.uniform(*SENSOR_DISTANCE)), ring=True,
+                              elevation_deg=(-10.0, 45.0), seed=int(rng.integers(2 ** 31)))
+    width = _grid_width(mesh, ring, merged_points // MERGED_VIEWS, "pinhole", 80.0)
+    sc, _ = vs.merged_scan(mesh, ring, target=(0, 0, 0), fov_deg=FOV_DEG, width=width, height=width,
+                           noise=vs.RangeNoise(*SCAN_NOISE[MERGED_NOISE]),
+                           rotation_std_deg=REGISTRATION[0], translation_std=REGISTRATION[1],
+                           seed=int(rng.integers(2 ** 31)))
+    if len(sc) >= MIN_SCAN_POINTS:
+        out.append((f"{tag}/scan_merged/merged{MERGED_VIEWS}-{MERGED_NOISE}", sc.points, sc.normals))
+    return out
+
+
+def scan_clouds(shape: str, *, mesh_dir: str | None = None, seed: int = 0
+                ) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    """:func:`mesh_scans` of the training mesh ``shape`` (split "train" only, never "bench")."""
+    from nglo_rt.bench.meshio import read_mesh
+
+    files = datasets._mesh_files(Path(mesh_dir) if mesh_dir else datasets.default_mesh_dir(), "train")
+    if shape not in files:
+        raise ValueError(f"no training mesh {shape!r}")
+    return mesh_scans(normalised_mesh(*read_mesh(files[shape])), shape, seed=seed)
+
+
+def terrain_clouds(*, seed: int = 0, terrains: int = TERRAINS, spacing: float = AERIAL_SPACING
+                   ) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    """Aerial scans of ``terrains`` smooth terrains (``terrainI``) and as many terrains with box
+    buildings (``cityI``), category ``scan_aerial``, on seeds of their own (not the scan
+    benchmark's terrains)."""
+    from nglo_rt.bench import virtual_scans as vs
+
+    out = []
+    for i in range(terrains):
+        for kind in ("terrain", "city"):
+            s = datasets.stable_seed(seed, "gvo-train-aerial", kind, i)
+            if kind == "terrain":
+                v, f = vs.height_field(relief=3.0 + 3.0 * (i % 3), seed=s)
+                mesh = vs.MeshScene(v, f, np.full(len(f), vs.GROUND))
+            else:
+                mesh = vs.MeshScene(*vs.terrain_with_buildings(seed=s))
+            level = AERIAL_NOISE[i % len(AERIAL_NOISE)]
+            sc = vs.aerial_scan(mesh, vs.flight_lines(ground=float(mesh.vertices[:, 2].min())),
+                                spacing=spacing, noise=vs.RangeNoise(*level), seed=s)
+            out.append((f"{kind}{i}/scan_aerial/noise{level[0]:g}", sc.points, sc.normals))
+    return out
 
 
 FIELDS = ("axes", "features", "normals", "ngl_axes", "cloud")
@@ -91,8 +243,11 @@ def add_examples(out: dict, points: np.ndarray, rows: np.ndarray, normals: np.nd
 
 
 def cached_scale_set(path: Path, **kw) -> ScaleSet:
-    """``build_scale_set`` through an .npz cache keyed by the arguments and FEATURES_VERSION."""
+    """``build_scale_set`` through an .npz cache keyed by the arguments, FEATURES_VERSION and,
+    with scans (the default), SCANS_VERSION."""
     key = repr(sorted((k, v) for k, v in kw.items() if k != "log")) + FEATURES_VERSION
+    if kw.get("scans", True):
+        key += SCANS_VERSION
     if path.exists():
         z = np.load(path, allow_pickle=False)
         if str(z["key"]) == key:

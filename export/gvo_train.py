@@ -2,11 +2,15 @@
 
     python -m export.gvo_train --out export/runs/gvo --steps 6000 --seed 0
 
-Writes OUT/checkpoint.pt every --checkpoint-every steps (resumed automatically when present),
+The examples include virtual scans of the training meshes and procedural aerial scans
+(export/gvo_data.py, ``--scans``, the default; ``--no-scans``: the closed clouds alone, the data
+of the first shipped model). Writes OUT/checkpoint.pt every --checkpoint-every steps (resumed automatically when present),
 OUT/log.jsonl (loss and validation numbers), OUT/gvo.pt (final weights + shape) and
 OUT/record.json (data, command, seed, steps, wall time, metrics). Validation uses held-out
-training meshes and the runtime's own fits (nglo_rt._core.scale_fits) and blend
-(nglo_rt._core.blend_axes), so its numbers are what inference does at those points.
+training meshes (their closed clouds and their scans) and held-out terrains, and the runtime's
+own fits (nglo_rt._core.scale_fits) and blend (nglo_rt._core.blend_axes), so its numbers are
+what inference does at those points: ``val_rmse_*`` the mean over the six closed categories
+(as before scans were added), ``scan_val_rmse_*`` the mean over the scan categories.
 
 Loss: 0.5 L1(predicted angle, true unoriented angle) per candidate (the angle head) + the
 expected angle under the blend weights (teaches the weights to prefer good candidates) + the
@@ -29,10 +33,20 @@ import torch
 from nglo_rt import _core
 from nglo_rt.bench import datasets
 
-from .gvo_data import ScaleSet, cached_scale_set
+from . import gvo_data
+from .gvo_data import SCAN_CATEGORIES, ScaleSet, cached_scale_set
 from .gvo_model import GvoNet, GvoShape, blend
 
 VAL_SHAPES = ("camel_b", "wingnut", "human_man")  # held out from training, used for validation
+VAL_TERRAINS = ("terrain2", "city2")  # procedural aerial scans held out the same way
+HELD_OUT = VAL_SHAPES + VAL_TERRAINS
+
+
+def split_held_out(data: ScaleSet) -> tuple[ScaleSet, ScaleSet]:
+    """(training examples, held-out examples: every cloud of the HELD_OUT shapes)."""
+    shape_of = np.array([n.split("/")[0] for n in data.names])
+    is_val = np.isin(shape_of[data.cloud], HELD_OUT)
+    return data.subset(~is_val), data.subset(is_val)
 
 
 def unoriented_angle(v: torch.Tensor, n: torch.Tensor) -> torch.Tensor:
@@ -49,30 +63,41 @@ def rmse_deg(err_rad: np.ndarray) -> float:
 @torch.no_grad()
 def validate(net: GvoNet, val: ScaleSet, limit: int | None = 20000) -> dict:
     """Unoriented RMSE (deg) on held-out points per category: the runtime's blend, the argmin of
-    the predicted angles, NGL's own normal, each fixed scale and the per-point oracle."""
+    the predicted angles, NGL's own normal, each fixed scale and the per-point oracle.
+    ``val_rmse_*``: mean over the closed categories; ``scan_val_rmse_*``: over the scan
+    categories (when there are scan points). ``limit``: at most that many points of each
+    (evenly spaced)."""
     net.eval()
-    idx = np.arange(len(val)) if limit is None else np.linspace(0, len(val) - 1, min(limit, len(val))).astype(int)
-    sub = val.subset(idx)
-    axes, feats, truth = sub.axes, sub.features, sub.normals
-    err = sub.errors()
-    angles, weights = net(torch.from_numpy(feats))
-    blended = _core.blend_axes(axes, weights.numpy(), None)
-    e_blend = np.arccos(np.clip(np.abs((blended * truth).sum(1)), 0, 1))
-    rows = np.arange(len(idx))
-    e_argmin = err[rows, angles.numpy().argmin(1)]
-    e_ngl = sub.ngl_errors()
-    cats = sub.category()
+    cats_all = val.category()
     out, per = {}, {}
-    for c in datasets.CATEGORIES:
-        m = cats == c
-        if not m.any():
+    for prefix, group in (("val", datasets.CATEGORIES), ("scan_val", SCAN_CATEGORIES)):
+        where = np.flatnonzero(np.isin(cats_all, group))
+        if not len(where):
             continue
-        per[c] = {"blend": rmse_deg(e_blend[m]), "argmin": rmse_deg(e_argmin[m]),
-                  "ngl": rmse_deg(e_ngl[m]), "oracle": rmse_deg(err[m].min(1)),
-                  "fixed": [round(rmse_deg(err[m, s]), 3) for s in range(err.shape[1])]}
-    for key in ("blend", "argmin", "ngl", "oracle"):
-        out[f"val_rmse_{key}"] = float(np.mean([p[key] for p in per.values()]))
-    out["val_angle_mae_deg"] = float(np.degrees(np.abs(angles.numpy() - err).mean()))
+        if limit is not None and len(where) > limit:
+            where = where[np.linspace(0, len(where) - 1, limit).astype(int)]
+        sub = val.subset(where)
+        axes, feats, truth = sub.axes, sub.features, sub.normals
+        err = sub.errors()
+        angles, weights = net(torch.from_numpy(feats))
+        blended = _core.blend_axes(axes, weights.numpy(), None)
+        e_blend = np.arccos(np.clip(np.abs((blended * truth).sum(1)), 0, 1))
+        rows = np.arange(len(sub))
+        e_argmin = err[rows, angles.numpy().argmin(1)]
+        e_ngl = sub.ngl_errors()
+        cats = sub.category()
+        group_per = {}
+        for c in group:
+            m = cats == c
+            if not m.any():
+                continue
+            group_per[c] = {"blend": rmse_deg(e_blend[m]), "argmin": rmse_deg(e_argmin[m]),
+                            "ngl": rmse_deg(e_ngl[m]), "oracle": rmse_deg(err[m].min(1)),
+                            "fixed": [round(rmse_deg(err[m, s]), 3) for s in range(err.shape[1])]}
+        for key in ("blend", "argmin", "ngl", "oracle"):
+            out[f"{prefix}_rmse_{key}"] = float(np.mean([p[key] for p in group_per.values()]))
+        out[f"{prefix}_angle_mae_deg"] = float(np.degrees(np.abs(angles.numpy() - err).mean()))
+        per.update(group_per)
     out["per_category"] = per
     net.train()
     return out
@@ -108,6 +133,28 @@ def fit(net: GvoNet, opt, gen, train: ScaleSet, *, steps: int, batch: int, lr: f
     return time.time() - t0
 
 
+def scan_record(scans: bool, train: ScaleSet, val: ScaleSet) -> dict | None:
+    """What the scan examples were (None without them): settings and counts."""
+    if not scans:
+        return None
+    in_train = np.isin(train.category(), SCAN_CATEGORIES)
+    in_val = np.isin(val.category(), SCAN_CATEGORIES)
+    g = gvo_data
+    return {"version": g.SCANS_VERSION, "scanner": "nglo_rt.bench.virtual_scans (Open3D ray casting)",
+            "meshes": "split train (never bench)", "single_views": [list(v) for v in g.SINGLE_VIEWS],
+            "single_points": g.SINGLE_POINTS, "merged_views": g.MERGED_VIEWS,
+            "merged_points": g.MERGED_POINTS, "merged_noise": g.MERGED_NOISE,
+            "registration_rot_deg_trans": list(g.REGISTRATION), "noise_a_b": g.SCAN_NOISE,
+            "sensor_distance_diagonals": list(g.SENSOR_DISTANCE), "fov_deg": g.FOV_DEG,
+            "terrains_per_kind": g.TERRAINS, "aerial_noise_a_b_m": [list(a) for a in g.AERIAL_NOISE],
+            "aerial_spacing_m": g.AERIAL_SPACING, "rows_per_point_vs_closed": g.SCAN_ROWS,
+            "val_terrains": list(VAL_TERRAINS),
+            "train_scan_clouds": int(len(np.unique(train.cloud[in_train]))),
+            "train_scan_points": int(in_train.sum()),
+            "val_scan_clouds": sorted({val.names[c] for c in np.unique(val.cloud[in_val])}),
+            "val_scan_points": int(in_val.sum())}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", default="export/runs/gvo")
@@ -121,6 +168,9 @@ def main(argv=None) -> int:
     ap.add_argument("--checkpoint-every", type=int, default=500)
     ap.add_argument("--mesh-dir", default=None)
     ap.add_argument("--data-cache", default=None, help="default: OUT/../examples.npz")
+    ap.add_argument("--scans", action=argparse.BooleanOptionalAction, default=True,
+                    help="also train on virtual scans of the training meshes and procedural aerial "
+                         "scans (default; --no-scans: closed clouds only)")
     args = ap.parse_args(argv)
 
     torch.set_num_threads(args.threads)
@@ -135,11 +185,9 @@ def main(argv=None) -> int:
     cache = Path(args.data_cache) if args.data_cache else out.parent / "examples.npz"
     t_data = time.time()
     data = cached_scale_set(cache, per_cloud=args.per_cloud, seed=args.seed, mesh_dir=args.mesh_dir,
-                            threads=args.threads)
-    shape_of = np.array([n.split("/")[0] for n in data.names])
-    is_val = np.isin(shape_of[data.cloud], VAL_SHAPES)
-    train, val = data.subset(~is_val), data.subset(is_val)
-    print(f"examples: {len(train)} train, {len(val)} val (held out: {', '.join(VAL_SHAPES)}), "
+                            threads=args.threads, scans=args.scans)
+    train, val = split_held_out(data)
+    print(f"examples: {len(train)} train, {len(val)} val (held out: {', '.join(HELD_OUT)}), "
           f"{time.time() - t_data:.0f} s", flush=True)
 
     flat = train.features.reshape(-1, train.features.shape[-1]).astype(np.float64)
@@ -147,11 +195,12 @@ def main(argv=None) -> int:
     opt = torch.optim.Adam(net.parameters(), lr=args.lr)
     gen = torch.Generator().manual_seed(args.seed)
     run_args = {k: v for k, v in vars(args).items() if k != "checkpoint_every"}
+    data_key = gvo_data.FEATURES_VERSION + (gvo_data.SCANS_VERSION if args.scans else "")
     step, wall = 0, 0.0
     ckpt = out / "checkpoint.pt"
     if ckpt.exists():
         state = torch.load(ckpt, weights_only=False)
-        if state["args"] != run_args:
+        if state["args"] != run_args or state.get("data") != data_key:
             print("checkpoint was made with other arguments; starting over", flush=True)
         else:
             net.load_state_dict(state["model"])
@@ -171,7 +220,7 @@ def main(argv=None) -> int:
         log.flush()
         tmp = out / "checkpoint.tmp"
         torch.save({"model": net.state_dict(), "opt": opt.state_dict(), "gen": gen.get_state(),
-                    "step": step, "wall": wall, "args": run_args}, tmp)
+                    "step": step, "wall": wall, "args": run_args, "data": data_key}, tmp)
         tmp.replace(ckpt)
 
     wall = fit(net, opt, gen, train, steps=args.steps, batch=args.batch, lr=args.lr, start=step,
@@ -186,7 +235,7 @@ def main(argv=None) -> int:
         "data": {"train_clouds": sorted({train.names[c] for c in np.unique(train.cloud)}),
                  "val_shapes": list(VAL_SHAPES), "train_points": len(train),
                  "val_points": len(val), "categories": list(datasets.CATEGORIES),
-                 "points_per_cloud": [100_000, 20_000]},
+                 "points_per_cloud": [100_000, 20_000], "scans": scan_record(args.scans, train, val)},
         "validation": final,
     }
     (out / "record.json").write_text(json.dumps(record, indent=1))
