@@ -118,7 +118,7 @@ EstimateInfo Estimator::estimate(const double* points, std::size_t n, const Esti
   std::vector<float> coarse(s.gvo ? 3 * n : 0);
   float* field = s.gvo ? coarse.data() : normals;
   info.ngl = detail::ngl_fit(index, ngl, s.threads, field);
-  info.closed = info.ngl.closed;
+  info.closed = info.ngl.parity_checked && info.ngl.parity_decided >= detail::kClosedDecided;
   info.parity_checked = info.ngl.parity_checked;
   info.rays_decided = info.ngl.parity_decided;
   clock.lap();

@@ -21,6 +21,13 @@ namespace nglo::detail {
 void apply_side_rule(const double* points, std::size_t n, const KnnIndex& index, int threads,
                      const EstimateOptions& options, float* normals, EstimateInfo& info);
 
+// A cloud encloses an inside when at least this share of the ray-parity check's rays decide.
+// Closed benchmark and training clouds decide 63-100 % of their rays; open sheets, single range
+// views and their occlusion holes well under half (views of complex shapes about 10-25 %, where
+// rays meet other parts of the view). The check itself already acts from 10 % (ray_parity.cpp):
+// on open clouds its turns are then undone or confirmed by the sheet pass.
+constexpr double kClosedDecided = 0.5;
+
 // Normals within this cosine of perpendicular to their target keep the field's side.
 constexpr double kGrazing = 0.1;
 // Auto: an open cloud with at least this share of normals within 30 deg of the z axis is a

@@ -112,7 +112,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="random seed; the same seed, input and threads give the same normals")
     p.add_argument("--refine", action=argparse.BooleanOptionalAction, default=True,
                    help="refine NGL's normals with GVO (needs 512 points; default). --no-refine: "
-                        "NGL alone, about twice as fast, less accurate (see README)")
+                        "NGL alone, about twice as fast, less accurate (docs/design.md)")
     p.add_argument("--confidence", action="store_true",
                    help="also write a per-point 'confidence' in [0, 1] (GVO's: not with --no-refine)")
     p.add_argument("--ascii", action="store_true", help="write ASCII rather than binary PLY")

@@ -34,7 +34,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--out", default="nglo_rt_demo", help="output prefix (default nglo_rt_demo)")
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--refine", action=argparse.BooleanOptionalAction, default=True,
-                   help="refine NGL's normals with GVO (default; see README)")
+                   help="refine NGL's normals with GVO (default; see docs/design.md)")
     args = p.parse_args(argv)
 
     rng = np.random.default_rng(0)

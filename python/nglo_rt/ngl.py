@@ -18,7 +18,8 @@ _D = _core.NGL_DEFAULTS  # one source for the defaults: the C++ core's NglOption
 
 @dataclasses.dataclass(frozen=True)
 class NglSettings:
-    """Fitting settings (chosen by the ablation in README.md; see there before changing them).
+    """Fitting settings (chosen by the ablation in docs/benchmarks.md; see there before changing
+    them).
 
     All lengths are in the normalised frame (bounding-box centre, largest extent 1), so none of
     these depends on the input's units. Defaults come from the C++ core, so the C API and Python

@@ -21,7 +21,7 @@ class EstimateInfo:
     sheet: normals face +z), ``"bulge"`` (another open surface: normals face the side it bulges
     to, e.g. towards the scanner of a single view of an object), ``"direction"`` or
     ``"viewpoint"`` (as asked). ``closed``: the ray check found an inside; ``rays_decided``: the
-    share of its rays whose parity decided (closed clouds >= 0.1); ``vertical_share``: normals
+    share of its rays whose parity decided (closed clouds >= 0.5); ``vertical_share``: normals
     within 30 degrees of the z axis; ``turned``: the share of normals that the direction,
     viewpoint or up rule turned round one by one.
     """

@@ -61,9 +61,9 @@ struct NGLO_API EstimateSeconds {
 
 struct NGLO_API EstimateInfo {
   SideRule side = SideRule::Outward;
-  bool closed = false;            // the ray check found an inside
+  bool closed = false;            // the ray check found an inside (>= half its rays decided)
   bool parity_checked = false;    // the ray check ran (not on clouds noisier than their spacing)
-  double rays_decided = 0;        // share of rays whose parity decided (closed: >= 0.1)
+  double rays_decided = 0;        // share of rays whose parity decided (closed: >= 0.5)
   double vertical_share = 0;      // share of normals within 30 deg of the z axis
   double turned = 0;              // share of normals the side rule turned round point by point
   double sheet_turned = 0;        // open clouds: share turned to make each connected sheet agree

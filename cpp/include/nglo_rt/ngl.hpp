@@ -30,7 +30,7 @@ struct NGLO_API NglOptions {
   double init_radius = 0.3;        // geometric initialisation: f starts as |x| - r
   // What the normals' direction comes from: the field's gradient itself, or (default) the local
   // multi-scale PCA axis, turned to the side the gradient points to. The field is smooth and
-  // coarse; the PCA axis is accurate where the surface is resolved (ablation in README.md).
+  // coarse; the PCA axis is accurate where the surface is resolved (ablation in docs/benchmarks.md).
   bool gradient_axis = false;
   // After the global outward vote, turn round the patches that rays say face inward (thin parts
   // the smooth field gets wrong; see ray_parity.hpp).
