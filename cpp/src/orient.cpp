@@ -17,9 +17,11 @@ void turn_all(float* normals, std::size_t n) {
   for (std::size_t i = 0; i < 3 * n; ++i) normals[i] = -normals[i];
 }
 
-// Faces each normal towards target(i) (a vector, any length; zero or non-finite: no opinion).
+// Faces the normals towards target(i) (a vector, any length; zero or non-finite: no opinion):
+// the whole field turns if most face away; then normals facing away by more than `tolerance`
+// (a cosine) are turned one by one.
 template <class Target>
-double face_targets(std::size_t n, Target&& target, float* normals) {
+double face_targets(std::size_t n, Target&& target, float* normals, double tolerance = kGrazing) {
   auto cosine = [&](std::size_t i) {
     double t[3];
     target(i, t);
@@ -33,7 +35,7 @@ double face_targets(std::size_t n, Target&& target, float* normals) {
   if (sum < 0) turn_all(normals, n);
   std::size_t turned = 0;
   for (std::size_t i = 0; i < n; ++i) {
-    if (cosine(i) >= -kGrazing) continue;
+    if (cosine(i) >= -tolerance) continue;
     float* v = normals + 3 * i;
     for (int d = 0; d < 3; ++d) v[d] = -v[d];
     ++turned;
@@ -135,7 +137,7 @@ void apply_side_rule(const double* points, std::size_t n, const KnnIndex& index,
     info.side = SideRule::Up;
     info.turned = face_targets(n, [](std::size_t, double* t) {
       t[0] = 0, t[1] = 0, t[2] = 1;
-    }, normals);
+    }, normals, kClearlyDown);
   } else {
     info.side = SideRule::Bulge;
     face_bulge(points, n, part, normals);

@@ -31,8 +31,12 @@ constexpr double kClosedDecided = 0.5;
 // Normals within this cosine of perpendicular to their target keep the field's side.
 constexpr double kGrazing = 0.1;
 // Auto: an open cloud with at least this share of normals within 30 deg of the z axis is a
-// terrain-like sheet and faces up.
+// terrain-like sheet and faces up: the consistent field is turned to face up on the whole, then
+// each normal still facing down by more than 60 deg (n_z < -kClearlyDown) is turned one by one.
+// Ground and roofs all face up; walls and slopes keep the sheet's side (an aerial sensor sees no
+// surface facing clearly down, but an oblique view of an object may).
 constexpr double kTerrainShare = 0.5;
+constexpr double kClearlyDown = 0.5;
 // Auto, open, not terrain-like: the largest part is one view when its mean normal is this long.
 constexpr double kViewLike = 0.3;
 
