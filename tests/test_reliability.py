@@ -296,3 +296,22 @@ def test_extent_beyond_float64_is_a_clear_error():
 def test_coincident_points_are_a_clear_error():
     with pytest.raises(ValueError, match="coincide"):
         nglo_rt.estimate(np.ones((600, 3)), refine=False)
+
+
+def test_knn_refuses_extents_whose_squared_distances_overflow():
+    # Found by the C API fuzzer: with squared distances of inf, rows came back partly unwritten
+    # (uninitialised indices and distances) and NGLO_OK.
+    with pytest.raises(ValueError, match="overflow float64"):
+        nglo_rt.knn(np.array([[1e200, 0, 0], [0, 0, 0]]), 2)
+    with pytest.raises(ValueError, match="overflow float64"):
+        nglo_rt.knn(np.array([[0, 0, 0], [1, 0, 0], [2e200, 0, 0]]), 3,
+                    queries=np.array([[1e200, 0, 0]]))
+    idx, dist = nglo_rt.knn(np.array([[1e140, 0, 0], [0, 0, 0]]), 2)
+    np.testing.assert_array_equal(idx, [[0, 1], [1, 0]])  # every row complete
+
+
+def test_estimate_near_the_float64_limit():
+    pts, _ = _torus()
+    expected = nglo_rt.estimate(pts, refine=False, num_threads=2)
+    got = nglo_rt.estimate(pts * 2.0**1000 + 1.5e308, refine=False, num_threads=2)
+    assert np.mean(_angles(got, expected) < 2) >= 0.99

@@ -149,6 +149,22 @@ class SortedKnnResult : public KnnResultBase {
 // Below this k the sorted array wins; above it the cut-back buffer does (measured, 100k points).
 constexpr std::size_t kSortedResultMaxK = 48;
 
+// Squared distances must stay finite in float64: a candidate at an infinite distance never enters
+// a result set, and rows would come back short. Coordinates relative to the cloud's box centre
+// are therefore limited to this magnitude (about the square root of the float64 range / 6).
+constexpr double kMaxCentredCoordinate = 1e150;
+
+void require_searchable(const double* xyz, std::size_t count, const double* centre,
+                        const char* what) {
+  for (std::size_t i = 0; i < count; ++i) {
+    if (std::fabs(xyz[i] - centre[i % 3]) > kMaxCentredCoordinate) {
+      throw std::invalid_argument(std::string(what) + " lie more than 1e150 from the cloud's "
+                                  "centre at row " + std::to_string(i / 3) + ": squared "
+                                  "distances would overflow float64 (scale the coordinates)");
+    }
+  }
+}
+
 void require_finite(const double* xyz, std::size_t count, const char* what) {
   for (std::size_t i = 0; i < count; ++i) {
     if (!std::isfinite(xyz[i])) {
@@ -259,7 +275,11 @@ PointArray centred_copy(const double* points, std::size_t n, double centre[3]) {
     }
   }
   // Centring keeps float64 precision for georeferenced inputs (offsets of 1e6 and more).
-  for (int d = 0; d < 3; ++d) centre[d] = 0.5 * (lo[d] + hi[d]);
+  for (int d = 0; d < 3; ++d) {
+    centre[d] = 0.5 * (lo[d] + hi[d]);
+    if (!std::isfinite(centre[d])) centre[d] = lo[d] + 0.5 * (hi[d] - lo[d]);  // near +-1.8e308
+  }
+  require_searchable(points, 3 * n, centre, "points");
   PointArray pa;
   pa.xyz.resize(3 * n);
   for (std::size_t i = 0; i < n; ++i)
@@ -287,6 +307,7 @@ void KnnIndex::query(const double* queries, std::size_t m, std::size_t k, int nu
   if (queries == nullptr || indices == nullptr || distances == nullptr)
     throw std::invalid_argument("null pointer passed to KnnIndex::query");
   require_finite(queries, 3 * m, "queries");
+  require_searchable(queries, 3 * m, impl_->centre, "queries");
   const double* c = impl_->centre;
   auto at = [&](std::size_t i, double* p) {
     for (int d = 0; d < 3; ++d) p[d] = queries[3 * i + d] - c[d];
@@ -324,6 +345,7 @@ void KnnIndex::visit(const double* queries, std::size_t m, std::size_t k, int nu
   if (m == 0) return;
   if (queries == nullptr) throw std::invalid_argument("null pointer passed to KnnIndex::visit");
   require_finite(queries, 3 * m, "queries");
+  require_searchable(queries, 3 * m, impl_->centre, "queries");
   const double* c = impl_->centre;
   auto at = [&](std::size_t i, double* p) {
     for (int d = 0; d < 3; ++d) p[d] = queries[3 * i + d] - c[d];
