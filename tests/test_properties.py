@@ -6,12 +6,18 @@ from __future__ import annotations
 import functools
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 from synthetic_shapes import box, torus
 
 import nglo_rt
+
+# hypothesis imports mypy_extensions while it reports a failing example, which warns; under the
+# suite's filterwarnings=error that turned a failure into a pytest INTERNALERROR.
+pytestmark = pytest.mark.filterwarnings(
+    "ignore:mypy_extensions.TypedDict is deprecated:DeprecationWarning")
 
 # --------------------------------------------------------------------------------------- kNN
 
@@ -74,8 +80,10 @@ def test_knn_distances_are_the_k_smallest(cloud, data, num_threads):
     assert (idx[:, 0] == np.arange(len(points))).all()
     for i in range(len(points)):
         assert len(set(idx[i])) == k
-        np.testing.assert_allclose(dist[i], np.sort(d[i])[:k], rtol=1e-5, atol=tol)
-        np.testing.assert_allclose(dist[i], d[i, idx[i]], rtol=1e-5, atol=tol)
+        # distances are float32: below its range (1e-45) they are 0
+        np.testing.assert_allclose(dist[i], np.sort(d[i])[:k].astype(np.float32), rtol=1e-5,
+                                   atol=tol)
+        np.testing.assert_allclose(dist[i], d[i, idx[i]].astype(np.float32), rtol=1e-5, atol=tol)
 
 
 # ------------------------------------------------------------------------- estimate (NGL)
