@@ -81,3 +81,15 @@ def test_npy_header_with_unclosed_bracket_is_cloud_file_error(tmp_path):
     path.write_bytes(raw)
     out = _read_within(path)
     assert isinstance(out.get("error"), fileio.CloudFileError), out
+
+
+def test_npy_descr_with_unclosed_shape_is_cloud_file_error(tmp_path):
+    # descr '(1,2f8': numpy parses the shape with ast.literal_eval, which raised SyntaxError.
+    path = tmp_path / "descr.npy"
+    np.save(path, np.arange(6.0).reshape(2, 3))
+    raw = path.read_bytes()
+    # 3 bytes longer: take 3 of the header's padding spaces, so its length stays right
+    raw = raw.replace(b"'<f8'", b"'(1,2f8'").replace(b"   \n", b"\n", 1)
+    path.write_bytes(raw)
+    out = _read_within(path)
+    assert isinstance(out.get("error"), fileio.CloudFileError), out

@@ -530,7 +530,7 @@ def _read_npy(path: Path) -> PointCloud:
             raise _fail(path, "not a .npy file")
     try:  # mapped then copied: a truncated file fails here instead of allocating its claimed size
         a = np.array(np.load(path, mmap_mode="r", allow_pickle=False))
-    except (ValueError, OSError, EOFError, tokenize.TokenError) as exc:  # TokenError: a bad header
+    except (ValueError, OSError, EOFError, SyntaxError, tokenize.TokenError) as exc:  # bad header
         raise _fail(path, f"unreadable or truncated .npy file ({_first_line(exc)})") from None
     if a.dtype.kind not in "iuf":
         raise _fail(path, f"the array must be numeric (integer or float), got dtype {a.dtype}")
