@@ -1,4 +1,4 @@
-// kd-tree kNN on nanoflann (Debian's libnanoflann-dev 1.4.x API) with exact, index-ordered ties.
+// kd-tree kNN on nanoflann (1.4 through 1.7, public API only) with exact, index-ordered ties.
 #include "nglo_rt/knn.hpp"
 
 #include <nanoflann.hpp>
@@ -6,6 +6,8 @@
 #include <algorithm>
 #include <cmath>
 #include <limits>
+#include <mutex>
+#include <numeric>
 #include <stdexcept>
 #include <string>
 #include <thread>
@@ -14,8 +16,8 @@
 
 #include "parallel.hpp"
 
-#if !defined(NANOFLANN_VERSION) || NANOFLANN_VERSION >= 0x150
-#error "nglo_rt is written against the nanoflann 1.4 API (Debian bookworm's libnanoflann-dev)"
+#if !defined(NANOFLANN_VERSION) || NANOFLANN_VERSION < 0x140
+#error "nglo_rt needs nanoflann 1.4 or later"
 #endif
 
 namespace nglo {
@@ -43,6 +45,13 @@ struct PointArray {
   bool kdtree_get_bbox(BBox&) const { return false; }
 };
 
+// 1.5 renamed the search options (and dropped their first, ignored, argument).
+#if NANOFLANN_VERSION >= 0x150
+using SearchOptions = nanoflann::SearchParameters;
+#else
+using SearchOptions = nanoflann::SearchParams;
+#endif
+
 using Tree = nanoflann::KDTreeSingleIndexAdaptor<nanoflann::L2_Simple_Adaptor<double, PointArray>,
                                                  PointArray, 3, std::size_t>;
 
@@ -52,6 +61,9 @@ using Tree = nanoflann::KDTreeSingleIndexAdaptor<nanoflann::L2_Simple_Adaptor<do
 // candidates tied with it; addPoint() then decides ties by key, independent of traversal order.
 class KnnResultBase {
  public:
+  using DistanceType = double;  // read by nanoflann >= 1.7
+  using IndexType = std::size_t;  // read by nanoflann >= 1.10
+
   struct Entry {
     double d2;
     std::int64_t key;
@@ -65,6 +77,7 @@ class KnnResultBase {
 
   bool full() const { return buf_.size() >= k_; }
   double worstDist() const { return bound_; }
+  void sort() {}  // called by nanoflann >= 1.6; write() orders the row
 
  protected:
 
@@ -177,6 +190,56 @@ void require_finite(const double* xyz, std::size_t count, const char* what) {
 constexpr std::size_t kLeafSize = 16;
 constexpr std::size_t kQueryBlock = 256;
 
+// The point indices in kd-tree order: median splits across each cell's longest side down to
+// cells of kLeafSize points, each cell's points in index order, so consecutive entries are
+// spatial neighbours (queries visited in this order share cache lines). Computed here because
+// nanoflann keeps its own permutation internal; ties split by index, so the order depends on the
+// points alone (not on the nanoflann version or the standard library).
+std::vector<std::size_t> spatial_order(const std::vector<double>& xyz) {
+  const std::size_t n = xyz.size() / 3;
+  std::vector<std::size_t> order(n);
+  std::iota(order.begin(), order.end(), std::size_t(0));
+  struct Cell {
+    std::size_t begin, end;
+    double lo[3], hi[3];
+  };
+  Cell all{0, n, {0, 0, 0}, {0, 0, 0}};
+  for (int d = 0; d < 3; ++d) all.lo[d] = all.hi[d] = n ? xyz[d] : 0.0;
+  for (std::size_t i = 1; i < n; ++i) {
+    for (int d = 0; d < 3; ++d) {
+      all.lo[d] = std::min(all.lo[d], xyz[3 * i + d]);
+      all.hi[d] = std::max(all.hi[d], xyz[3 * i + d]);
+    }
+  }
+  std::vector<Cell> todo{all};
+  while (!todo.empty()) {
+    const Cell c = todo.back();
+    todo.pop_back();
+    const auto first = order.begin() + std::ptrdiff_t(c.begin);
+    const auto last = order.begin() + std::ptrdiff_t(c.end);
+    if (c.end - c.begin <= kLeafSize) {
+      std::sort(first, last);
+      continue;
+    }
+    int axis = 0;
+    for (int d = 1; d < 3; ++d)
+      if (c.hi[d] - c.lo[d] > c.hi[axis] - c.lo[axis]) axis = d;
+    const std::size_t mid = c.begin + (c.end - c.begin) / 2;
+    std::nth_element(first, order.begin() + std::ptrdiff_t(mid), last,
+                     [&](std::size_t a, std::size_t b) {
+                       const double xa = xyz[3 * a + axis], xb = xyz[3 * b + axis];
+                       return xa < xb || (xa == xb && a < b);
+                     });
+    const double split = xyz[3 * order[mid] + axis];
+    Cell left = c, right = c;
+    left.end = right.begin = mid;
+    left.hi[axis] = right.lo[axis] = split;
+    todo.push_back(right);
+    todo.push_back(left);
+  }
+  return order;
+}
+
 // Writes row i straight into caller-owned (m x k) arrays.
 struct ArraySink {
   std::size_t k;
@@ -211,6 +274,13 @@ struct KnnIndex::Impl {
 
   explicit Impl(PointArray&& pts)
       : cloud(std::move(pts)), tree(3, cloud, nanoflann::KDTreeSingleIndexAdaptorParams(kLeafSize)) {}
+
+  // spatial_order(cloud.xyz), computed on first use (self queries, leaf_order()): an index used
+  // for separate queries only never pays for it (about the tree's own build time).
+  const std::vector<std::size_t>& order() const {
+    std::call_once(order_once_, [this] { order_ = spatial_order(cloud.xyz); });
+    return order_;
+  }
 
   void check_k(std::size_t k) const {
     const std::size_t n = cloud.kdtree_get_point_count();
@@ -252,9 +322,13 @@ struct KnnIndex::Impl {
   void search(std::vector<KnnResultBase::Entry>& buffer, std::size_t k, std::int64_t self,
               const double* p, std::int64_t* indices, float* distances) const {
     Result result(buffer, k, self);
-    tree.findNeighbors(result, p, nanoflann::SearchParams());
+    tree.findNeighbors(result, p, SearchOptions());
     result.write(indices, distances);
   }
+
+ private:
+  mutable std::once_flag order_once_;
+  mutable std::vector<std::size_t> order_;
 };
 
 namespace {
@@ -324,9 +398,9 @@ void KnnIndex::query_self(std::size_t k, int num_threads, std::int64_t* indices,
   auto at = [&](std::size_t i, double* p) {
     for (int d = 0; d < 3; ++d) p[d] = xyz[3 * i + d];
   };
-  // Visiting queries in the tree's leaf order keeps neighbouring queries on the same cache lines.
-  const std::vector<std::size_t>& order = impl_->tree.vAcc;
-  impl_->run(size(), k, num_threads, order.data(), at, self_is_query, ArraySink{k, indices, distances});
+  // Visiting queries in kd-tree order keeps neighbouring queries on the same cache lines.
+  impl_->run(size(), k, num_threads, impl_->order().data(), at, self_is_query,
+             ArraySink{k, indices, distances});
 }
 
 void KnnIndex::visit_self(std::size_t k, int num_threads, const RowVisitor& visit) const {
@@ -335,8 +409,7 @@ void KnnIndex::visit_self(std::size_t k, int num_threads, const RowVisitor& visi
   auto at = [&](std::size_t i, double* p) {
     for (int d = 0; d < 3; ++d) p[d] = xyz[3 * i + d];
   };
-  const std::vector<std::size_t>& order = impl_->tree.vAcc;
-  impl_->run(size(), k, num_threads, order.data(), at, self_is_query, VisitSink{k, visit});
+  impl_->run(size(), k, num_threads, impl_->order().data(), at, self_is_query, VisitSink{k, visit});
 }
 
 void KnnIndex::visit(const double* queries, std::size_t m, std::size_t k, int num_threads,
@@ -372,7 +445,7 @@ void KnnIndex::visit_rows(const std::int64_t* rows, std::size_t m, std::size_t k
   impl_->run(m, k, num_threads, nullptr, at, self_of, VisitSink{k, visit});
 }
 
-const std::size_t* KnnIndex::leaf_order() const { return impl_->tree.vAcc.data(); }
+const std::size_t* KnnIndex::leaf_order() const { return impl_->order().data(); }
 
 const double* KnnIndex::centred_points() const { return impl_->cloud.xyz.data(); }
 
