@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Sequence
+from typing import Sequence, Union
 
 import numpy as np
 
@@ -28,7 +28,7 @@ __all__ = ["MESH_SUFFIXES", "read_mesh", "read_obj", "read_off", "read_ply"]
 #: File suffixes understood by :func:`read_mesh` (lower case).
 MESH_SUFFIXES: tuple[str, ...] = (".obj", ".off", ".ply")
 
-PathLike = str | os.PathLike
+PathLike = Union[str, os.PathLike]  # evaluated at run time: no `X | Y` before Python 3.10
 
 
 def _fail(path: PathLike, problem: str) -> ValueError:
