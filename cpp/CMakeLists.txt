@@ -2,32 +2,54 @@
 include(GNUInstallDirs)
 include(CMakePackageConfigHelpers)
 
-# nanoflann from the system package manager (Debian: libnanoflann-dev). The code uses the 1.4 API
-# (bookworm's package); 1.5 renamed the search-parameter types, so newer versions are refused here.
+# nanoflann (header only) from the system package manager: Debian bookworm's libnanoflann-dev is
+# 1.4, trixie's 1.7; src/knn.cpp uses the public API of 1.4 and later (.ci/nanoflann-matrix
+# builds and tests against both).
 find_package(nanoflann 1.4 CONFIG QUIET)
 if(NOT nanoflann_FOUND)
   message(FATAL_ERROR
-    "nanoflann 1.4.x not found. Install it from the system package manager, e.g. on Debian "
-    "bookworm: apt-get install libnanoflann-dev (or point nanoflann_DIR at its CMake config).")
+    "nanoflann 1.4 or later not found. Install it from the system package manager (Debian, "
+    "Ubuntu: apt-get install libnanoflann-dev), or set nanoflann_DIR to the directory holding "
+    "its nanoflannConfig.cmake.")
 endif()
-if(nanoflann_VERSION VERSION_GREATER_EQUAL 1.5)
-  message(FATAL_ERROR
-    "nanoflann ${nanoflann_VERSION} found at ${nanoflann_DIR}, but nglo_rt needs the 1.4 API "
-    "(Debian bookworm's libnanoflann-dev 1.4.3).")
-endif()
+message(STATUS "nanoflann ${nanoflann_VERSION} (${nanoflann_DIR})")
 find_package(Threads REQUIRED)
 
 # onnxruntime's C API headers, compile time only (the library is loaded at run time with dlopen,
-# see src/ort_runtime.hpp). Debian trixie's libonnxruntime-dev ships them; .ci/get-onnxruntime-headers
-# unpacks that package into build/deps/ on machines whose release lacks it.
-find_path(NGLO_RT_ORT_INCLUDE_DIR onnxruntime_c_api.h
-  HINTS ${PROJECT_SOURCE_DIR}/build/deps/onnxruntime/usr/include/onnxruntime
-  PATH_SUFFIXES onnxruntime)
+# see src/ort_runtime.hpp). ONNXRUNTIME_INCLUDE_DIR (a CMake or environment variable) names
+# their directory; without it they are looked for on the system (Debian trixie's
+# libonnxruntime-dev) and in build/deps/, where .ci/get-onnxruntime-headers unpacks that package.
+if(DEFINED ONNXRUNTIME_INCLUDE_DIR)
+  set(_ort_dir "${ONNXRUNTIME_INCLUDE_DIR}")
+elseif(DEFINED ENV{ONNXRUNTIME_INCLUDE_DIR})
+  set(_ort_dir "$ENV{ONNXRUNTIME_INCLUDE_DIR}")
+endif()
+if(_ort_dir)
+  if(EXISTS "${_ort_dir}/onnxruntime_c_api.h")
+    set(NGLO_RT_ORT_INCLUDE_DIR "${_ort_dir}" CACHE PATH "onnxruntime's C API headers" FORCE)
+  elseif(EXISTS "${_ort_dir}/onnxruntime/onnxruntime_c_api.h")
+    set(NGLO_RT_ORT_INCLUDE_DIR "${_ort_dir}/onnxruntime" CACHE PATH "onnxruntime's C API headers"
+        FORCE)
+  else()
+    message(FATAL_ERROR "ONNXRUNTIME_INCLUDE_DIR is ${_ort_dir}, which holds no "
+                        "onnxruntime_c_api.h (nor onnxruntime/onnxruntime_c_api.h).")
+  endif()
+else()
+  find_path(NGLO_RT_ORT_INCLUDE_DIR onnxruntime_c_api.h
+    HINTS ${PROJECT_SOURCE_DIR}/build/deps/onnxruntime/usr/include/onnxruntime
+    PATH_SUFFIXES onnxruntime)
+endif()
 if(NOT NGLO_RT_ORT_INCLUDE_DIR)
   message(FATAL_ERROR
-    "onnxruntime_c_api.h not found. Install Debian's libonnxruntime-dev (trixie and later), or run "
-    ".ci/get-onnxruntime-headers (unpacks it into build/deps/), or set NGLO_RT_ORT_INCLUDE_DIR.")
+    "onnxruntime_c_api.h not found (onnxruntime's C API header, needed to build only). Either:\n"
+    "  - Debian trixie or later: apt-get install libonnxruntime-dev\n"
+    "  - Debian bookworm: run ${PROJECT_SOURCE_DIR}/.ci/get-onnxruntime-headers (unpacks trixie's "
+    "package into build/deps/, changes nothing on the system)\n"
+    "  - anywhere: unpack an onnxruntime release archive "
+    "(https://github.com/microsoft/onnxruntime/releases) and set ONNXRUNTIME_INCLUDE_DIR to its "
+    "include/ directory, e.g. ONNXRUNTIME_INCLUDE_DIR=/opt/onnxruntime/include pip install .")
 endif()
+message(STATUS "onnxruntime headers: ${NGLO_RT_ORT_INCLUDE_DIR}")
 
 configure_file(include/nglo_rt/version.hpp.in
                ${CMAKE_CURRENT_BINARY_DIR}/generated/nglo_rt/version.hpp @ONLY)
@@ -66,15 +88,24 @@ if(CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
   target_compile_options(nglo_rt PRIVATE -Wall -Wextra)
 endif()
 
-# The package is built where it runs (pip install from source), so by default the core uses the
-# build machine's vector units (AVX2/FMA roughly halve NGL's fitting time). Turn off for wheels
-# meant for other machines: pip install . -C cmake.define.NGLO_RT_NATIVE=OFF
-option(NGLO_RT_NATIVE "Optimise the core for the build machine's CPU (-march=native)" ON)
+# Portable by default: the core is compiled for the baseline of the target architecture, and its
+# dominant cost, NGL's MLP kernels, carries AVX2/FMA and AVX-512 versions picked at run time from
+# the CPU (src/mlp.cpp), so wheels run everywhere at native speed. NGLO_RT_NATIVE=ON compiles
+# everything for the build machine's CPU (-march=native) for builds that only run there:
+# pip install . -C cmake.define.NGLO_RT_NATIVE=ON
+option(NGLO_RT_NATIVE "Optimise the core for the build machine's CPU (-march=native)" OFF)
+if(CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
+  # No implicit fused multiply-adds (GCC fuses by default in C++ wherever the target has FMA):
+  # the kernels fuse explicitly, so portable and native builds give the same bits on a CPU.
+  target_compile_options(nglo_rt PRIVATE -ffp-contract=off)
+endif()
 if(NGLO_RT_NATIVE AND CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
   include(CheckCXXCompilerFlag)
   check_cxx_compiler_flag(-march=native NGLO_RT_HAS_MARCH_NATIVE)
   if(NGLO_RT_HAS_MARCH_NATIVE)
     target_compile_options(nglo_rt PRIVATE -march=native)
+  else()
+    message(WARNING "NGLO_RT_NATIVE: the compiler does not take -march=native; building portable")
   endif()
 endif()
 
