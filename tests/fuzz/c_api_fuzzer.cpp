@@ -11,11 +11,6 @@
 // error status with a message": sanitizer reports, crashes, a status outside the enum, a
 // failure without a message, a handle left set on failure, indices out of range or unordered
 // rows, non-unit normals.
-//
-// Known finding (tests/fuzz/findings/README.md): when coordinates differ by more than about
-// 1e154, squared distances overflow float64 and kNN rows come back with unwritten entries, which
-// PCA and NGL then use. NGLO_FUZZ_SKIP_OVERFLOW=1 skips the output checks (not the sanitizers)
-// for such inputs, so that a campaign can look past that one finding.
 #include <cmath>
 #include <cstdint>
 #include <cstdio>
@@ -33,16 +28,9 @@ constexpr std::size_t kMaxPoints = 48;
 constexpr std::size_t kMaxQueries = 8;
 constexpr std::size_t kMaxK = 20;
 
-bool checks_on = true;  // output checks for the current input (reset per input)
-
 [[noreturn]] void finding(const char* what) {
   std::fprintf(stderr, "c_api_fuzzer finding: %s (last error: '%s')\n", what, nglo_last_error());
   std::abort();
-}
-
-// A wrong output rather than a broken contract: skipped for known-overflow inputs.
-void output_finding(const char* what) {
-  if (checks_on) finding(what);
 }
 
 // Returns true on NGLO_OK; on an error status checks the error contract.
@@ -53,7 +41,7 @@ bool ok(nglo_status s) {
   if (nglo_last_error()[0] == '\0') finding("error status without a message");
   // Internal errors mean a bug or an unexpected state; the documented failures for bad input
   // are invalid-argument ones (out of memory is not expected at these sizes either).
-  if (s != NGLO_INVALID_ARGUMENT) output_finding("status other than INVALID_ARGUMENT");
+  if (s != NGLO_INVALID_ARGUMENT) finding("status other than INVALID_ARGUMENT");
   return false;
 }
 
@@ -64,43 +52,28 @@ void check_knn(const std::vector<int64_t>& idx, const std::vector<float>& dist, 
   for (std::size_t r = 0; r < rows; ++r) {
     const int64_t* ri = &idx[r * k];
     const float* rd = &dist[r * k];
-    if (self && ri[0] != static_cast<int64_t>(r)) output_finding("self query row not led by self");
+    if (self && ri[0] != static_cast<int64_t>(r)) finding("self query row not led by self");
     for (std::size_t j = 0; j < k; ++j) {
-      if (ri[j] < 0 || ri[j] >= static_cast<int64_t>(n)) output_finding("kNN index out of range");
-      if (std::isnan(rd[j]) || rd[j] < 0) output_finding("kNN distance NaN or negative");
-      if (j > 0 && rd[j] < rd[j - 1]) output_finding("kNN distances not ascending");
+      if (ri[j] < 0 || ri[j] >= static_cast<int64_t>(n)) finding("kNN index out of range");
+      if (std::isnan(rd[j]) || rd[j] < 0) finding("kNN distance NaN or negative");
+      if (j > 0 && rd[j] < rd[j - 1]) finding("kNN distances not ascending");
       for (std::size_t i = 0; i < j; ++i)
-        if (ri[i] == ri[j]) output_finding("kNN row repeats an index");
+        if (ri[i] == ri[j]) finding("kNN row repeats an index");
     }
   }
-}
-
-// True when some coordinate difference exceeds 1e150 (squared distances may overflow).
-bool overflowing(const double* xyz, std::size_t rows) {
-  for (int d = 0; d < 3; ++d) {
-    double lo = 0, hi = 0;
-    for (std::size_t i = 0; i < rows; ++i) {
-      const double v = xyz[3 * i + d];
-      if (i == 0 || v < lo) lo = v;
-      if (i == 0 || v > hi) hi = v;
-    }
-    if (hi - lo > 1e150) return true;  // also true when hi - lo overflows to inf
-  }
-  return false;
 }
 
 void check_normals(const std::vector<float>& nrm, std::size_t n) {
   for (std::size_t i = 0; i < n; ++i) {
     const double x = nrm[3 * i], y = nrm[3 * i + 1], z = nrm[3 * i + 2];
     const double len = std::sqrt(x * x + y * y + z * z);
-    if (!(std::fabs(len - 1.0) < 1e-3)) output_finding("normal is not a finite unit vector");
+    if (!(std::fabs(len - 1.0) < 1e-3)) finding("normal is not a finite unit vector");
   }
 }
 
 }  // namespace
 
 extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
-  checks_on = true;
   if (size < 8) return 0;
 #ifdef NGLO_FUZZ_NGL
   const unsigned op = 4;
@@ -121,12 +94,6 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   m = std::min(m, (xyz.size() - 3 * n) / 3);
   const double* points = xyz.data();
   const double* queries = xyz.data() + 3 * n;
-
-  static const bool skip_overflow = [] {
-    const char* v = std::getenv("NGLO_FUZZ_SKIP_OVERFLOW");
-    return v != nullptr && std::strcmp(v, "1") == 0;
-  }();
-  if (skip_overflow && overflowing(xyz.data(), n + m)) checks_on = false;
 
   std::vector<int64_t> idx(std::max<std::size_t>(n, m) * k + 1);
   std::vector<float> dist(idx.size()), nrm(3 * n + 3);

@@ -82,6 +82,11 @@ def c_api(out: Path) -> None:
     for op, (n, k, m) in enumerate([(20, 4, 0), (12, 3, 4), (16, 5, 3), (20, 8, 0), (40, 0, 0)]):
         header = bytes([op, n, k, 1 + op % 4, m, op, 0, 0])
         (out / f"entry{op}.bin").write_bytes(header + p[: n + m].astype("<f8").tobytes())
+    # Squared distances beyond float64 (kNN rows once came back partly unwritten).
+    far = np.array([[1e200, 0, 0], [0, 0, 0], [1, 0, 0], [2e200, 0, 0]])
+    (out / "knn_overflow.bin").write_bytes(bytes([0, 2, 2, 0, 0, 0, 0, 0]) + far[:2].tobytes())
+    (out / "knn_query_overflow.bin").write_bytes(bytes([1, 3, 3, 0, 1, 0, 0, 0])
+                                                 + far[[1, 2, 3, 0]].tobytes())
 
 
 def main(argv: list[str]) -> None:
