@@ -1,5 +1,5 @@
 # nglo_rt._core: the thin pybind11 module; it links the same libnglo_rt the C++ users get.
-find_package(Python 3.9 REQUIRED COMPONENTS Interpreter Development.Module)
+find_package(Python 3.10 REQUIRED COMPONENTS Interpreter Development.Module)
 find_package(pybind11 CONFIG REQUIRED)
 
 pybind11_add_module(_core MODULE core_module.cpp)

@@ -56,7 +56,7 @@ class NGLO_API KnnIndex {
   void visit_rows(const std::int64_t* rows, std::size_t m, std::size_t k, int num_threads,
                   const RowVisitor& visit) const;
 
-  // The point indices in the tree's leaf order: consecutive entries are spatial neighbours, so
+  // The point indices in the core's kd order: consecutive entries are spatial neighbours, so
   // queries visited in this order share cache lines (size() entries).
   const std::size_t* leaf_order() const;
 
