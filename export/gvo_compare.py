@@ -54,11 +54,30 @@ def held_out_table(nets: dict, cache: Path, threads: int) -> tuple[list[str], di
     return lines, res
 
 
-@torch.no_grad()
-def bench_table(nets: dict, threads: int) -> tuple[list[str], dict]:
-    from .gvo_ablation import bench_set, category_rmse, variant_errors
+def load_bench_set(threads: int, cache: Path | None):
+    """The candidates at the benchmark's evaluation points (``gvo_ablation.bench_set``), through
+    an .npz cache when ``cache`` is given (keyed by FEATURES_VERSION and the benchmark's
+    GENERATOR_VERSION)."""
+    from .gvo_ablation import bench_set
+    from .gvo_data import FEATURES_VERSION, FIELDS, ScaleSet
 
-    bench = bench_set(threads)
+    key = FEATURES_VERSION + datasets.GENERATOR_VERSION
+    if cache is not None and cache.exists():
+        z = np.load(cache, allow_pickle=False)
+        if str(z["key"]) == key:
+            return ScaleSet(*(z[k] for k in FIELDS), list(z["names"]))
+    ss = bench_set(threads)
+    if cache is not None:
+        cache.parent.mkdir(parents=True, exist_ok=True)
+        np.savez(cache, **{k: getattr(ss, k) for k in FIELDS}, names=np.array(ss.names), key=np.array(key))
+    return ss
+
+
+@torch.no_grad()
+def bench_table(nets: dict, threads: int, cache: Path | None = None) -> tuple[list[str], dict]:
+    from .gvo_ablation import category_rmse, variant_errors
+
+    bench = load_bench_set(threads, cache)
     res = {name: category_rmse(variant_errors(net, bench, "blend"), bench) for name, net in nets.items()}
     res["NGL's normal"] = category_rmse(bench.ngl_errors(), bench)
     cats = list(datasets.CATEGORIES)
@@ -93,6 +112,7 @@ def main(argv=None) -> int:
     ap.add_argument("--new", default="export/runs/gvo/gvo.pt", help="weights of the second model")
     ap.add_argument("--data-cache", default="export/runs/examples.npz")
     ap.add_argument("--bench", action="store_true", help="also the 120 benchmark clouds' evaluation points")
+    ap.add_argument("--bench-cache", default=None, help="an .npz cache of the benchmark candidates")
     ap.add_argument("--bunny", action="store_true", help="bunny mode (see above)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--out", default=None, help="also write the tables (markdown) and a .json beside")
@@ -105,7 +125,8 @@ def main(argv=None) -> int:
     lines, res = held_out_table(nets, Path(args.data_cache), args.threads)
     out = {"held_out": res}
     if args.bench:
-        more, out["bench"] = bench_table(nets, args.threads)
+        more, out["bench"] = bench_table(nets, args.threads,
+                                         Path(args.bench_cache) if args.bench_cache else None)
         lines += [""] + more
     text = "\n".join(lines)
     print(text, flush=True)

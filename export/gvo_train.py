@@ -105,19 +105,24 @@ def validate(net: GvoNet, val: ScaleSet, limit: int | None = 20000) -> dict:
 
 def fit(net: GvoNet, opt, gen, train: ScaleSet, *, steps: int, batch: int, lr: float,
         start: int = 0, wall: float = 0.0, every: int = 500, on_checkpoint=None,
-        loss_weights: tuple = (0.5, 1.0, 1.0)) -> float:
+        loss_weights: tuple = (0.5, 1.0, 1.0), sample_weights: np.ndarray | None = None) -> float:
     """Adam with a cosine schedule from step ``start`` to ``steps``; calls
     ``on_checkpoint(step, wall_s, mean losses in degrees)`` every ``every`` steps and at the end.
-    Returns the wall time. ``loss_weights``: (angle L1, expected angle, blend angle)."""
+    Returns the wall time. ``loss_weights``: (angle L1, expected angle, blend angle);
+    ``sample_weights``: (P,) relative chance of each example in a batch (None: uniform)."""
     sched = lambda s: 0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * s / steps))
     axes_t, feats_t = torch.from_numpy(train.axes), torch.from_numpy(train.features)
     normals_t, err_t = torch.from_numpy(train.normals), torch.from_numpy(train.errors())
+    draw = None if sample_weights is None else torch.as_tensor(sample_weights, dtype=torch.float64)
     t0 = time.time() - wall
     running = []
     for step in range(start, steps):
         for g in opt.param_groups:
             g["lr"] = lr * sched(step)
-        pick = torch.randint(len(train), (batch,), generator=gen)
+        if draw is None:
+            pick = torch.randint(len(train), (batch,), generator=gen)
+        else:
+            pick = torch.multinomial(draw, batch, replacement=True, generator=gen)
         angles, weights = net(feats_t[pick])
         err = err_t[pick]
         parts = ((angles - err).abs().mean(), (weights * err).sum(1).mean(),
@@ -165,15 +170,20 @@ def main(argv=None) -> int:
                     help="points per 100k-point training cloud (20k-point clouds give a fifth)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--torch-threads", type=int, default=None,
+                    help="threads of the network training (default: --threads); the examples use "
+                         "--threads (part of their cache key)")
     ap.add_argument("--checkpoint-every", type=int, default=500)
     ap.add_argument("--mesh-dir", default=None)
     ap.add_argument("--data-cache", default=None, help="default: OUT/../examples.npz")
+    ap.add_argument("--scan-weight", type=float, default=1.0,
+                    help="chance of a scan example in a batch relative to a closed-cloud example")
     ap.add_argument("--scans", action=argparse.BooleanOptionalAction, default=True,
                     help="also train on virtual scans of the training meshes and procedural aerial "
                          "scans (default; --no-scans: closed clouds only)")
     args = ap.parse_args(argv)
 
-    torch.set_num_threads(args.threads)
+    torch.set_num_threads(args.torch_threads or args.threads)
     torch.manual_seed(args.seed)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -223,15 +233,19 @@ def main(argv=None) -> int:
                     "step": step, "wall": wall, "args": run_args, "data": data_key}, tmp)
         tmp.replace(ckpt)
 
+    weights = None
+    if args.scan_weight != 1.0:
+        weights = np.where(np.isin(train.category(), SCAN_CATEGORIES), args.scan_weight, 1.0)
     wall = fit(net, opt, gen, train, steps=args.steps, batch=args.batch, lr=args.lr, start=step,
-               wall=wall, every=args.checkpoint_every, on_checkpoint=checkpoint)
+               wall=wall, every=args.checkpoint_every, on_checkpoint=checkpoint, sample_weights=weights)
     final = validate(net, val, limit=None)
     torch.save({"model": net.state_dict(), "shape": shape.to_dict()}, out / "gvo.pt")
     record = {
         "command": "python -m export.gvo_train " + " ".join(sys.argv[1:] if argv is None else argv),
         "args": run_args, "shape": shape.to_dict(), "seed": args.seed, "steps": args.steps,
         "wall_s": round(wall, 1), "torch": torch.__version__,
-        "machine": f"{platform.machine()}, {args.threads} threads",
+        "machine": f"{platform.machine()}, {args.threads} threads "
+                   f"({args.torch_threads or args.threads} for the network)",
         "data": {"train_clouds": sorted({train.names[c] for c in np.unique(train.cloud)}),
                  "val_shapes": list(VAL_SHAPES), "train_points": len(train),
                  "val_points": len(val), "categories": list(datasets.CATEGORIES),
