@@ -93,3 +93,58 @@ def test_npy_descr_with_unclosed_shape_is_cloud_file_error(tmp_path):
     path.write_bytes(raw)
     out = _read_within(path)
     assert isinstance(out.get("error"), fileio.CloudFileError), out
+
+
+def test_npy_shape_beyond_any_size_is_cloud_file_error(tmp_path):
+    # (0, 3444...4): numpy's memory map overflows computing the size (OverflowError).
+    path = tmp_path / "huge.npy"
+    np.save(path, np.zeros((2, 3)))
+    raw = path.read_bytes()
+    start = raw.index(b"(2, 3)")
+    header_end = raw.index(b"\n")
+    shape = b"(0, " + b"4" * 50 + b")"
+    padded = raw[:start] + shape + raw[start + 6:header_end]
+    padded = padded[:header_end] if len(padded) > header_end else padded.ljust(header_end)
+    path.write_bytes(padded + raw[header_end:])
+    out = _read_within(path)
+    assert isinstance(out.get("error"), fileio.CloudFileError), out
+
+
+def test_laz_chunk_table_claiming_billions_of_chunks_is_refused(tmp_path):
+    # The LAZ decoder allocated 44 GB for the claimed chunk table and aborted the process
+    # (a Rust allocation failure, no exception): the count is now checked first. Run in a child
+    # process so that a regression fails this test instead of killing the suite.
+    import subprocess
+    import sys
+
+    laspy = pytest.importorskip("laspy")
+    if not laspy.LazBackend.detect_available():
+        pytest.skip("no LAZ backend")
+    path = tmp_path / "chunks.laz"
+    header = laspy.LasHeader(point_format=0, version="1.2")
+    las = laspy.LasData(header)
+    las.x, las.y, las.z = np.arange(100.0), np.ones(100), np.zeros(100)
+    las.write(path)
+    raw = bytearray(path.read_bytes())
+    start = struct.unpack_from("<I", raw, 96)[0]
+    table = struct.unpack_from("<q", raw, start)[0]
+    struct.pack_into("<I", raw, table + 4, 2_772_138_617)
+    path.write_bytes(bytes(raw))
+    code = ("import sys; from nglo_rt import fileio\n"
+            "try:\n    fileio.read_cloud(sys.argv[1])\nexcept fileio.CloudFileError as e:\n"
+            "    print('refused:', e)\n")
+    proc = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True,
+                          text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stdout.startswith("refused:") and "chunk table" in proc.stdout
+
+
+def test_laz_with_a_true_chunk_table_still_reads(tmp_path):
+    laspy = pytest.importorskip("laspy")
+    if not laspy.LazBackend.detect_available():
+        pytest.skip("no LAZ backend")
+    path = tmp_path / "ok.laz"
+    las = laspy.LasData(laspy.LasHeader(point_format=0, version="1.2"))
+    las.x, las.y, las.z = np.arange(100.0), np.ones(100), np.zeros(100)
+    las.write(path)
+    assert fileio.read_cloud(path).points.shape == (100, 3)

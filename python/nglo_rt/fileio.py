@@ -530,7 +530,8 @@ def _read_npy(path: Path) -> PointCloud:
             raise _fail(path, "not a .npy file")
     try:  # mapped then copied: a truncated file fails here instead of allocating its claimed size
         a = np.array(np.load(path, mmap_mode="r", allow_pickle=False))
-    except (ValueError, OSError, EOFError, SyntaxError, tokenize.TokenError) as exc:  # bad header
+    except (ValueError, OSError, EOFError, SyntaxError, tokenize.TokenError, OverflowError,
+            MemoryError) as exc:  # bad header (a shape beyond any size: OverflowError)
         raise _fail(path, f"unreadable or truncated .npy file ({_first_line(exc)})") from None
     if a.dtype.kind not in "iuf":
         raise _fail(path, f"the array must be numeric (integer or float), got dtype {a.dtype}")
@@ -666,6 +667,27 @@ def _check_las_count(path: Path, header: Any) -> None:
     elif count > room * _LAZ_MAX_POINTS_PER_BYTE:
         raise _fail(path, f"damaged LAZ file: its header claims {count} points in {room} bytes "
                           f"of compressed data (over {_LAZ_MAX_POINTS_PER_BYTE} points a byte)")
+    if header.are_points_compressed:
+        _check_laz_chunk_table(path, header.offset_to_point_data, size)
+
+
+def _check_laz_chunk_table(path: Path, start: int, size: int) -> None:
+    """The chunk count of a LAZ file's chunk table against the compressed bytes before it: the
+    LAZ decoder allocates the table from the count before reading it, and aborts the whole
+    process (no exception) when that allocation fails. Every chunk holds at least one byte."""
+    with open(path, "rb") as f:
+        f.seek(start)
+        raw = f.read(8)
+        if len(raw) < 8:
+            return  # the decoder reports the truncation
+        table = struct.unpack("<q", raw)[0]
+        if table < 0 or table + 8 > size:
+            return  # no table (written in a stream) or out of the file: the decoder reports it
+        f.seek(table)
+        _, chunks = struct.unpack("<II", f.read(8))  # version, count
+    if chunks > max(1, table - start - 8):
+        raise _fail(path, f"damaged LAZ file: its chunk table claims {chunks} chunks in "
+                          f"{table - start} bytes of compressed data")
 
 
 def _keep_raw_records(laspy: Any, path: Path, header: Any) -> list[str]:
