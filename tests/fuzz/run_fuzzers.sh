@@ -30,6 +30,21 @@ mkdir -p "$out/artifacts" "$out/logs"
 # The timeouts are wall-clock: FUZZ_TIMEOUT_MULT=N scales them on a machine busy with other work.
 mult="${FUZZ_TIMEOUT_MULT:-1}"
 common=(-max_total_time="$seconds" -print_final_stats=1 -rss_limit_mb=1536)
+# FUZZ_RUNS_PER_SECOND=R (CI): a fixed seed and R x SECONDS inputs per harness (scaled down for
+# the slow ones) instead of a time limit, so that a run is the same on every machine and a pass
+# here is a pass there; SECONDS x 5 stays as a bound on the time.
+if [ -n "${FUZZ_RUNS_PER_SECOND:-}" ]; then
+  common=(-seed=1 -max_total_time=$((5 * seconds)) -print_final_stats=1 -rss_limit_mb=1536)
+fi
+runs_for() {  # inputs for harness $1 under FUZZ_RUNS_PER_SECOND (relative speed of each harness)
+  [ -n "${FUZZ_RUNS_PER_SECOND:-}" ] || return 0
+  local per=$FUZZ_RUNS_PER_SECOND
+  case "$1" in
+    ngl) echo "-runs=$(( (per * seconds + 999) / 1000 ))" ;;  # seconds per input
+    las) echo "-runs=$(( per * seconds / 20 ))" ;;
+    *) echo "-runs=$(( per * seconds ))" ;;
+  esac
+}
 failed=()
 for h in "${harnesses[@]}"; do
   case "$h" in
@@ -43,7 +58,8 @@ for h in "${harnesses[@]}"; do
   mkdir -p "$corpus"
   log="$out/logs/$h.log"
   echo "== $h: ${seconds} s (log: $log)"
-  "${cmd[@]}" "${common[@]}" -artifact_prefix="$out/artifacts/$h-" "$corpus" "$seeds" >"$log" 2>&1
+  "${cmd[@]}" "${common[@]}" $(runs_for "$h") -artifact_prefix="$out/artifacts/$h-" "$corpus" \
+    "$seeds" >"$log" 2>&1
   rc=$?
   grep -E "^(stat::number_of_executed_units|#[0-9]+.*(DONE|pulse|NEW))" "$log" | tail -1
   if [ "$rc" != 0 ]; then
