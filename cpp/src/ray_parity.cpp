@@ -6,6 +6,7 @@
 #include <numeric>
 #include <vector>
 
+#include "disjoint_sets.hpp"
 #include "parallel.hpp"
 
 namespace nglo::detail {
@@ -51,19 +52,7 @@ bool turn(int inward, int outward, int at_least) {
   return inward >= at_least && inward >= kVoteRatio * outward;
 }
 
-// Disjoint sets with path halving; unions in a fixed order give a deterministic labelling.
-struct Patches {
-  std::vector<std::uint32_t> parent;
-  explicit Patches(std::size_t n) : parent(n) { std::iota(parent.begin(), parent.end(), 0u); }
-  std::uint32_t root(std::uint32_t i) {
-    while (parent[i] != i) i = parent[i] = parent[parent[i]];
-    return i;
-  }
-  void join(std::uint32_t a, std::uint32_t b) {
-    a = root(a), b = root(b);
-    if (a != b) parent[std::max(a, b)] = std::min(a, b);
-  }
-};
+using Patches = DisjointSets;
 
 // Occupied cells of a voxel grid, with the points in each (cells sorted by index, points by cell);
 // cells filled by kSplat disks only hold no points.
