@@ -148,3 +148,28 @@ def test_laz_with_a_true_chunk_table_still_reads(tmp_path):
     las.x, las.y, las.z = np.arange(100.0), np.ones(100), np.zeros(100)
     las.write(path)
     assert fileio.read_cloud(path).points.shape == (100, 3)
+
+
+# A LAZ file whose compressed points make the LAZ decoder panic ("capacity overflow"): the panic
+# reaches Python as pyo3's PanicException, a BaseException that escaped the reader.
+_LAZ_DECODER_PANIC = (
+    "TEFTRgAAAAAAAAAAAAAAAAAAAAAAAAAAAQJPVEhFUgAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAGxhc3B5IDIuNy"
+    "4wAAAAAAAAAAAAAAAAAAAAAAAAAAAAXQHqB+MAQQEAAAEAAACAFAAFAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAA6jDDi"
+    "jnlFPjqMMOKOeUU+Ooww4o55RT4U2rYwQOtXQBJUJch+D1dADzrbxgjFVkCj43wskbFaQBTatjBA61dA1zDCrxpgW0"
+    "ASVCXIfg9XQNTNl4WIWFpADzrbxgjFVkAAAGxhc3ppcCBlbmNvZGVkAAC8VigAaHR0cDovL2xhc3ppcC5vcmcAAAAA"
+    "AAAAAAAAAAAAAAACAAAAAgIAAAAAAABQwwAA/////////////////////wEABgAUAAIAmAEAAAAAAAAAAAAAC30JNg"
+    "AAAAAAAAAAAAAAAAO8lzkS/HPALyWvr2jSgjkl77N/PlTW9YrIdmR5ejulZYfdhvP5HhmycMCyz4Sv1p0RqiP+YlAp"
+    "AAAAAAAAAAEAAAAyBgAAAA=="
+)
+
+
+def test_laz_decoder_panic_is_cloud_file_error(tmp_path):
+    import base64
+
+    laspy = pytest.importorskip("laspy")
+    if not laspy.LazBackend.detect_available():
+        pytest.skip("no LAZ backend")
+    path = tmp_path / "panic.las"
+    path.write_bytes(base64.b64decode(_LAZ_DECODER_PANIC))
+    out = _read_within(path)
+    assert isinstance(out.get("error"), fileio.CloudFileError), out

@@ -620,9 +620,10 @@ def _read_las(path: Path) -> PointCloud:
                 multi.append(name)  # kept in the records, for LAS output only
                 continue
             attributes[name] = values.copy()
-    except (OSError, CloudFileError):
+    except (OSError, CloudFileError, KeyboardInterrupt, SystemExit):
         raise
-    except Exception as exc:  # laspy and lazrs raise assorted types for damaged files
+    except BaseException as exc:  # laspy and lazrs raise assorted types for damaged files; a
+        # panic inside the LAZ decoder arrives as pyo3's PanicException, a BaseException
         raise _fail(path, f"unreadable LAS file ({_first_line(exc)})") from None
     h = header
     meta = {"point_format": h.point_format.id, "version": str(h.version),
