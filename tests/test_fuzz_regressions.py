@@ -164,6 +164,9 @@ _LAZ_DECODER_PANIC = (
 
 
 def test_laz_decoder_panic_is_cloud_file_error(tmp_path):
+    # The parallel decoder panicked on it; the sequential one now used decodes it (its bytes are
+    # damaged, so the points are whatever they decode to). Either way nothing but a cloud or a
+    # CloudFileError may come out.
     import base64
 
     laspy = pytest.importorskip("laspy")
@@ -172,4 +175,34 @@ def test_laz_decoder_panic_is_cloud_file_error(tmp_path):
     path = tmp_path / "panic.las"
     path.write_bytes(base64.b64decode(_LAZ_DECODER_PANIC))
     out = _read_within(path)
-    assert isinstance(out.get("error"), fileio.CloudFileError), out
+    if "error" in out:
+        assert isinstance(out["error"], fileio.CloudFileError), out
+    else:
+        assert out["cloud"].points.shape == (5, 3)
+
+
+def test_laz_chunk_size_of_billions_reads_without_allocating_a_chunk(tmp_path):
+    # The LAZ VLR sets how many points a chunk holds; the parallel LAZ decoder allocated that many
+    # (4.28e9 points: 85 GB) and aborted the process. Reading now decodes point by point. The
+    # file stays valid (its 100 points are one chunk), so it must read whole; in a child process
+    # so that a regression fails this test instead of killing the suite.
+    import subprocess
+    import sys
+
+    laspy = pytest.importorskip("laspy")
+    if not laspy.LazBackend.detect_available():
+        pytest.skip("no LAZ backend")
+    path = tmp_path / "huge_chunks.laz"
+    las = laspy.LasData(laspy.LasHeader(point_format=0, version="1.2"))
+    las.x, las.y, las.z = np.arange(100.0), np.ones(100), np.zeros(100)
+    las.write(path)
+    raw = bytearray(path.read_bytes())
+    vlr = raw.index(b"laszip encoded") - 2  # a VLR header: reserved u16, then the user id
+    struct.pack_into("<I", raw, vlr + 54 + 12, 4_278_240_080)  # the LAZ VLR's chunk size
+    path.write_bytes(bytes(raw))
+    code = ("import sys; from nglo_rt import fileio\n"
+            "c = fileio.read_cloud(sys.argv[1])\nprint(c.points.shape, c.points[:, 0].sum())\n")
+    proc = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True,
+                          text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stdout.split() == ["(100,", "3)", str(np.arange(100.0).sum())]

@@ -604,7 +604,7 @@ def _read_las(path: Path) -> PointCloud:
     laspy = _laspy(path, "reading")
     _check_las_vlr_counts(path)
     try:
-        with laspy.open(path) as reader:
+        with laspy.open(path, laz_backend=_laz_reader_backend(laspy)) as reader:
             header = reader.header
             _check_las_count(path, header)
             records = _read_las_records(path, reader, header.point_count)
@@ -630,6 +630,15 @@ def _read_las(path: Path) -> PointCloud:
             "scales": np.array(h.scales), "offsets": np.array(h.offsets),
             "header": h, "records": records, "multi": multi, "unkept": unkept}
     return PointCloud(points.astype(np.float64), attributes, las=meta)
+
+
+def _laz_reader_backend(laspy: Any) -> Any:
+    """lazrs's sequential decoder where it is installed: the parallel one allocates a whole chunk
+    as its LAZ VLR sizes it (a damaged 421-byte file asked for 85 GB) and a failed allocation
+    aborts the process, while the sequential one decodes point by point. On two cores the
+    parallel decoder gains nothing that matters next to the estimate itself."""
+    available = laspy.LazBackend.detect_available()
+    return laspy.LazBackend.Lazrs if laspy.LazBackend.Lazrs in available else None
 
 
 def _check_las_vlr_counts(path: Path) -> None:

@@ -72,6 +72,11 @@ def las(out: Path) -> None:
     _write(out / "plain.las", _cloud(5, 7, False))
     _write(out / "attrs.las", _cloud(4, 8, True))
     _write(out / "plain.laz", _cloud(5, 9, False))
+    # A LAZ VLR whose chunk holds 4.28e9 points (the parallel LAZ decoder once allocated them).
+    raw = bytearray((out / "plain.laz").read_bytes())
+    vlr = raw.index(b"laszip encoded") - 2
+    struct.pack_into("<I", raw, vlr + 54 + 12, 4_278_240_080)
+    (out / "huge_chunk_size.laz").write_bytes(bytes(raw))
 
 
 def c_api(out: Path) -> None:
