@@ -103,9 +103,12 @@ def _parser() -> argparse.ArgumentParser:
                "LAS/LAZ keeps the header, VLRs and EVLRs. OUT may not be IN nor a write-protected "
                "file; a symbolic link OUT is written through.",
     )
-    p.add_argument("input", metavar="IN", help="input point cloud")
+    p.add_argument("input", metavar="IN", nargs="+",
+                   help="input point cloud; several inputs are estimated one by one (or with "
+                        "--dask) into the directory OUT")
     p.add_argument("-o", "--output", metavar="OUT", required=True,
-                   help="output file; its extension picks the format")
+                   help="output file; its extension picks the format. With several inputs or "
+                        "--dask: a directory (created if missing), each output named as its input")
     p.add_argument("--threads", type=int, default=None, metavar="N",
                    help="threads to use (default: every CPU available)")
     p.add_argument("--seed", type=int, default=0, metavar="S",
@@ -117,6 +120,13 @@ def _parser() -> argparse.ArgumentParser:
                    help="also write a per-point 'confidence' in [0, 1] (GVO's: not with --no-refine)")
     p.add_argument("--ascii", action="store_true", help="write ASCII rather than binary PLY")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress or notes on stderr")
+    p.add_argument("--dask", nargs="?", const="", default=None, metavar="SCHEDULER_ADDRESS",
+                   help="estimate the inputs as tasks on a Dask cluster (pip install "
+                        "'nglo_rt[dask]'): the scheduler at SCHEDULER_ADDRESS (e.g. "
+                        "tcp://host:8786), or without one a local cluster of --workers processes; "
+                        "--threads is per task (default 1 with --dask)")
+    p.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="worker processes of --dask's local cluster (default: CPUs / threads)")
     section = p.add_argument_group(
         "orientation", "The side the normals face; at most one of these (default: --orient auto). "
                        "A note on stderr says which side rule was applied.")
@@ -230,13 +240,20 @@ def _side_note(info: EstimateInfo, args: argparse.Namespace) -> str:
     return f"{info.side} ({turned})"
 
 
-def _estimate(args: argparse.Namespace, points: np.ndarray,
-              side: dict) -> tuple[np.ndarray, np.ndarray | None, EstimateInfo]:
-    """(normals (N, 3) float32, confidence (N,) float32 or None, what decided their side)."""
+def _new_estimator(threads: int | None, seed: int, refine: bool) -> NormalEstimator:
     try:
-        est = NormalEstimator(num_threads=args.threads, seed=args.seed, refine=args.refine)
+        return NormalEstimator(num_threads=threads, seed=seed, refine=refine)
     except FileNotFoundError as exc:  # the GVO model is not installed
         raise fileio.CloudFileError(f"{exc} (run with --no-refine)") from None
+
+
+def _estimate(args: argparse.Namespace, points: np.ndarray, side: dict,
+              est: NormalEstimator | None = None) -> tuple[np.ndarray, np.ndarray | None, EstimateInfo]:
+    """(normals (N, 3) float32, confidence (N,) float32 or None, what decided their side).
+
+    ``est``: an estimator made with the same threads, seed and refine (default: a new one)."""
+    if est is None:
+        est = _new_estimator(args.threads, args.seed, args.refine)
     try:
         out = est.estimate(points, **side, return_confidence=args.confidence, return_info=True)
         if args.confidence:
@@ -248,7 +265,9 @@ def _estimate(args: argparse.Namespace, points: np.ndarray,
         raise fileio.CloudFileError(f"{args.input}: {message}") from None
 
 
-def _run(args: argparse.Namespace, progress: Progress) -> None:
+def _run(args: argparse.Namespace, progress: Progress,
+         estimator: NormalEstimator | None = None) -> int:
+    """Estimate ``args.input`` into ``args.output``; returns the number of points."""
     fileio.format_of(args.input)  # unknown formats fail before any work
     # The input is never overwritten, nor a write-protected file: checked before reading.
     fileio.check_writable(args.output, source=args.input)
@@ -269,7 +288,7 @@ def _run(args: argparse.Namespace, progress: Progress) -> None:
 
     mode = "refined" if args.refine else "no refinement"
     with progress.stage(f"estimating normals ({mode})"):
-        normals, confidence, info = _estimate(args, cloud.points, side)
+        normals, confidence, info = _estimate(args, cloud.points, side, estimator)
     progress.note(_side_note(info, args), topic="orientation")
 
     # New normals (and confidence) replace any the input had, then the other attributes follow.
@@ -290,6 +309,16 @@ def _run(args: argparse.Namespace, progress: Progress) -> None:
                 f"{args.output}: cannot write ({exc.strerror or exc})") from None
     for note in notes:
         progress.note(note)
+    return len(cloud.points)
+
+
+def error_line(exc: BaseException) -> str:
+    """The one-line message of an error the command reports (file, OS and memory errors)."""
+    if isinstance(exc, OSError):
+        return _os_message(exc)
+    if isinstance(exc, MemoryError):
+        return "out of memory"
+    return " ".join(str(exc).split())
 
 
 def _os_message(exc: OSError) -> str:
@@ -311,19 +340,24 @@ def main(argv: Sequence[str] | None = None) -> int:
         args.orient = "auto" if args.orient is None else args.orient
         if args.confidence and not args.refine:  # the confidence is GVO's verdict on its normals
             parser.error("--confidence needs the GVO refinement: drop --no-refine")
+        many = len(args.input) > 1 or args.dask is not None or args.workers is not None
+        if many:  # several inputs into a directory: nglo_rt.batch
+            from . import batch
+
+            batch.check_cli_args(args, parser.error)
+        else:
+            args.input = args.input[0]
     except _UsageError as exc:
         error(str(exc))
         return 2
     tty = getattr(sys.stderr, "isatty", lambda: False)()
     progress = Progress(sys.stderr, enabled=tty and not args.quiet, quiet=args.quiet)
     try:
+        if many:
+            return batch.cli_run(args, progress)
         _run(args, progress)
-    except ValueError as exc:  # CloudFileError, and the library's own validation
-        error(" ".join(str(exc).split()))
-    except OSError as exc:
-        error(_os_message(exc))
-    except MemoryError:
-        error("out of memory")
+    except (ValueError, OSError, MemoryError) as exc:  # CloudFileError, the library's validation
+        error(error_line(exc))
     except KeyboardInterrupt:
         error("interrupted")
         return 130
