@@ -144,7 +144,7 @@ def estimate_files(paths: Iterable[str | os.PathLike], out_dir: str | os.PathLik
     if client is None:
         workers = n_workers or max(1, resolve_threads(None) // threads)
         cluster = distributed.LocalCluster(
-            n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+            n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
             silence_logs=logging.ERROR, env=worker_env(threads))
         client = own_client = distributed.Client(cluster)
     elif isinstance(client, str):
@@ -160,9 +160,9 @@ def estimate_files(paths: Iterable[str | os.PathLike], out_dir: str | os.PathLik
             path, output = futures[fut]
             try:
                 r = fut.result()
-                for given, absolute in ((path, r.path), (output, r.output)):
+                for spelled, absolute in ((path, r.path), (output, r.output)):
                     if r.error and r.error.startswith(absolute):  # as the caller spelled it
-                        r.error = given + r.error[len(absolute):]
+                        r.error = spelled + r.error[len(absolute):]
                 r.path, r.output = path, output
             except Exception as exc:  # the task raised or its workers died
                 r = _failed(path, output, exc, distributed)
