@@ -36,8 +36,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     prof.add_argument("--repeats", type=int, default=3, help="warm calls per size (median)")
     _sized(sub, "gvo-selection", "GVO selection variants: accuracy vs candidates vs time")
     _sized(sub, "confidence", "how well GVO's confidence ranks large errors")
+    dk = sub.add_parser("dask", help="many files on a Dask LocalCluster beside one process "
+                                     "(needs nglo_rt[dask]); outputs checked against the serial run")
+    dk.add_argument("--files", type=int, default=20)
+    dk.add_argument("--points", type=int, default=100_000, help="points per file")
+    dk.add_argument("--workers", type=int, default=2, help="single-threaded Dask worker processes")
+    dk.add_argument("--threads", type=int, default=2, help="threads of the serial run")
+    dk.add_argument("--seed", type=int, default=0)
+    dk.add_argument("--tmp", default=None, help="where the files are written (default: the "
+                                                "system's temporary directory)")
     args = p.parse_args(argv)
-    if args.which == "confidence":
+    if args.which == "dask":
+        from . import dask_bench
+
+        print(dask_bench.run(files=args.files, points=args.points, workers=args.workers,
+                             threads=args.threads, seed=args.seed, folder=args.tmp))
+    elif args.which == "confidence":
         from . import confidence
 
         print(confidence.run(n_points=args.points, threads=args.threads))
