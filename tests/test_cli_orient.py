@@ -122,11 +122,11 @@ def test_orient_outward_on_a_torus_refined(tmp_path, capsys):
 def test_viewpoint_turns_an_open_cap_to_face_it(tmp_path, capsys):
     points = cap(300, 0)
     np.save(tmp_path / "in.npy", points)
-    # auto: an open surface, facing the side it bulges to (mostly outward, away from the centre)
+    # auto: one view of a ball, facing the side it bulges to and was seen from (outward)
     assert run(tmp_path / "in.npy", "-o", tmp_path / "auto.ply", *FAST) == 0
     assert np.mean(np.sum(normals_of(tmp_path / "auto.ply") * points, axis=1) > 0) > 0.5
     note = orientation_line(capsys.readouterr().err)
-    assert note.startswith("nglo-rt: orientation: bulge (") and "--viewpoint" in note
+    assert note.startswith("nglo-rt: orientation: view (") and "--viewpoint" in note
     # a sensor at the centre: every normal faces it, against the bulge
     assert run(tmp_path / "in.npy", "-o", tmp_path / "vp.ply", "--viewpoint", "0,0,0", *FAST) == 0
     assert np.all(np.sum(normals_of(tmp_path / "vp.ply") * -points, axis=1) > 0)
@@ -297,6 +297,8 @@ def test_non_finite_sensor_position_is_one_error(spy, tmp_path, capsys):
      "up (open terrain-like sheet: 87 % of normals within 30 deg of vertical)"),
     (_info("bulge"), [], "bulge (open surface: faces the side it bulges to; --viewpoint gives "
                          "the most reliable side for scans)"),
+    (_info("view", turned=0.023), [], "view (one open view of a scene: faces the side it was "
+                                      "seen from; 2.3 % turned one by one; --viewpoint gives"),
     (_info("direction", turned=0.03), ["--orient", "up"], "up (as asked: +z; 3.0 % turned"),
     (_info("direction"), ["--orient", "1,0,-2"], "direction 1,0,-2 (as asked; 0.0 % turned"),
     (_info("viewpoint", turned=0.121), ["--viewpoint", "0,0,10"],

@@ -111,7 +111,9 @@ def test_auto_faces_an_open_view_to_its_bulge(seed):
     rot = q * np.sign(np.linalg.det(q))  # not terrain-like: any direction
     pts, truth = pts @ rot.T * 7 + [3, -1, 2], truth @ rot.T
     normals, info = nglo_rt.estimate(pts, refine=False, num_threads=2, return_info=True)
-    assert info.side in ("bulge", "up")  # a cap facing near +z may look like terrain
+    # a cap is one view of a ball (side "view", which the bulge rule turned to face the viewer);
+    # one facing near +z may look like terrain
+    assert info.side in ("view", "up")
     assert _side(normals, truth).mean() >= 0.99
 
 

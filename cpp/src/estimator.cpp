@@ -57,6 +57,7 @@ const char* side_rule_name(SideRule rule) {
     case SideRule::Outward: return "outward";
     case SideRule::Up: return "up";
     case SideRule::Bulge: return "bulge";
+    case SideRule::View: return "view";
     case SideRule::Direction: return "direction";
     case SideRule::Viewpoint: return "viewpoint";
   }

@@ -229,6 +229,9 @@ def _side_note(info: EstimateInfo, args: argparse.Namespace) -> str:
                 f"30 deg of vertical)")
     if info.side == "bulge":
         return f"bulge (open surface: faces the side it bulges to; {SCANS})"
+    if info.side == "view":
+        return (f"view (one open view of a scene: faces the side it was seen from; {turned}; "
+                f"{SCANS})")
     if info.side == "direction":
         if args.orient == "up":
             return f"up (as asked: +z; {turned})"

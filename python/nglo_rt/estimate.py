@@ -124,7 +124,8 @@ def estimate(
     orient : {"auto", "outward", "up"} or array_like of 3 floats
         The side of the normals. ``"auto"`` (default): closed clouds face outward; open
         terrain-like sheets (most normals within 30 degrees of z) face up; other open surfaces
-        face the side they bulge to (a single scan of an object: towards the scanner).
+        face the side they bulge to, and a single view (one layer of surface along its mean
+        normal, as a range image holds) has each normal face the viewer.
         ``"outward"``: away from the inside of a closed surface. ``"up"`` or a direction: every
         normal that is not seen at a grazing angle faces that way (terrain: ``"up"`` = +z).
     viewpoint : array_like, shape (3,) or (N, 3), optional

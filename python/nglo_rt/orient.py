@@ -18,12 +18,14 @@ class EstimateInfo:
 
     ``side`` is the rule that was applied: ``"outward"`` (a closed surface, or one too noisy for
     the ray check to tell: normals face away from the inside), ``"up"`` (an open, terrain-like
-    sheet: normals face +z), ``"bulge"`` (another open surface: normals face the side it bulges
-    to, e.g. towards the scanner of a single view of an object), ``"direction"`` or
+    sheet: normals face +z), ``"view"`` (one open view of a scene, as a range image: a single
+    layer of surface along its mean normal; the side it bulges to is taken as the side it was
+    seen from, and every normal facing away from that direction is turned round), ``"bulge"``
+    (another open surface: normals face the side it bulges to), ``"direction"`` or
     ``"viewpoint"`` (as asked). ``closed``: the ray check found an inside; ``rays_decided``: the
     share of its rays whose parity decided (closed clouds >= 0.5); ``vertical_share``: normals
     within 30 degrees of the z axis; ``turned``: the share of normals that the direction,
-    viewpoint or up rule turned round one by one.
+    viewpoint, up or view rule turned round one by one.
     """
 
     side: str

@@ -46,6 +46,7 @@ enum class SideRule {
   Outward,    // closed (or too noisy to tell): extreme points face away, rays checked thin parts
   Up,         // an open, terrain-like sheet: towards +z
   Bulge,      // an open surface of an object: towards the side it bulges to (convex side)
+  View,       // one open view of an object (a range image): every normal towards the viewer
   Direction,  // as asked
   Viewpoint,  // as asked
 };
