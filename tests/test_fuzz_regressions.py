@@ -206,3 +206,30 @@ def test_laz_chunk_size_of_billions_reads_without_allocating_a_chunk(tmp_path):
                           text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert proc.stdout.split() == ["(100,", "3)", str(np.arange(100.0).sum())]
+
+
+def test_las_extra_dimension_named_like_a_coordinate(tmp_path):
+    # An extra dimension named "x": laspy's las["x"] is the scaled x coordinate, so the reader
+    # returned the coordinates as an attribute "x" (the fuzzer's check: no attribute may be named
+    # like a coordinate) and the extra values were not what the file holds. It is not an
+    # attribute; other formats say they do not hold it, and LAS output (which laspy cannot
+    # write with that name) is refused, naming it.
+    laspy = pytest.importorskip("laspy")
+    path = tmp_path / "xdim.las"
+    las = laspy.LasData(laspy.LasHeader(point_format=0, version="1.2"))
+    las.x, las.y, las.z = np.arange(5.0), np.ones(5), np.zeros(5)
+    las.add_extra_dim(laspy.ExtraBytesParams("q", type=np.int16))
+    las.q = np.arange(5, dtype=np.int16) * 7
+    las.write(path)
+    raw = bytearray(path.read_bytes())
+    name = raw.index(b"q\0\0\0", raw.index(b"LASF_Spec"))  # the descriptor's 32-byte name field
+    raw[name] = ord("x")
+    path.write_bytes(bytes(raw))
+    cloud = fileio.read_cloud(path)
+    assert not {"x", "y", "z"} & set(cloud.attributes)
+    np.testing.assert_array_equal(cloud.points[:, 0], np.arange(5.0))
+    with pytest.raises(fileio.CloudFileError, match="extra dimension 'x' shares its name"):
+        fileio.write_cloud(tmp_path / "out.las", cloud)
+    assert not (tmp_path / "out.las").exists()
+    notes = fileio.write_cloud(tmp_path / "out.ply", cloud)
+    assert any("'x' shares its name with a coordinate" in n for n in notes), notes

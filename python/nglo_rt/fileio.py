@@ -611,9 +611,12 @@ def _read_las(path: Path) -> PointCloud:
         unkept = _keep_raw_records(laspy, path, header)
         las = laspy.LasData(header, laspy.PackedPointRecord(records, header.point_format))
         points = np.column_stack([np.asarray(las.x), np.asarray(las.y), np.asarray(las.z)])
-        attributes, multi = {}, []
+        attributes, multi, shadowed = {}, [], []
         for name in las.point_format.dimension_names:
             if name in ("X", "Y", "Z"):
+                continue
+            if name in ("x", "y", "z"):  # an extra dimension laspy's scaled coordinate hides
+                shadowed.append(name)  # kept in the records, for LAS output only
                 continue
             values = np.asarray(las[name])
             if values.ndim != 1:
@@ -628,7 +631,8 @@ def _read_las(path: Path) -> PointCloud:
     h = header
     meta = {"point_format": h.point_format.id, "version": str(h.version),
             "scales": np.array(h.scales), "offsets": np.array(h.offsets),
-            "header": h, "records": records, "multi": multi, "unkept": unkept}
+            "header": h, "records": records, "multi": multi, "shadowed": shadowed,
+            "unkept": unkept}
     return PointCloud(points.astype(np.float64), attributes, las=meta)
 
 
@@ -776,6 +780,10 @@ def _write_las(f: BinaryIO, cloud: PointCloud, path: Path) -> list[str]:
     meta = cloud.las or {}
     notes = []
     if "header" in meta and len(meta["records"]) == len(cloud.points):
+        if meta.get("shadowed"):  # laspy reads and writes those names as the coordinates
+            raise _fail(path, f"cannot write LAS: the input's extra dimension "
+                              f"'{meta['shadowed'][0]}' shares its name with a coordinate, which "
+                              "laspy cannot write; write .ply, .npy or text instead")
         las = _las_like_input(laspy, meta)
         notes += meta.get("unkept", [])
         if not np.array_equal(np.column_stack([las.x, las.y, las.z]), cloud.points):
@@ -864,6 +872,8 @@ def _las_losses(cloud: PointCloud, path: Path) -> list[str]:
     vlrs += list(header.evlrs or [])
     notes = [f"LAS dimension '{n}' has several values per point; not written to "
              f"{path.suffix.lower()} output" for n in meta.get("multi", [])]
+    notes += [f"LAS extra dimension '{n}' shares its name with a coordinate; not written to "
+              f"{path.suffix.lower()} output" for n in meta.get("shadowed", [])]
     if vlrs:
         crs = any(v.user_id == "LASF_Projection" for v in vlrs)
         notes.append(f"the input's {len(vlrs)} LAS VLR/EVLR record(s)"
