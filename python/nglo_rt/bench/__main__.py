@@ -43,6 +43,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     dk.add_argument("--workers", type=int, default=2, help="single-threaded Dask worker processes")
     dk.add_argument("--threads", type=int, default=2, help="threads of the serial run")
     dk.add_argument("--seed", type=int, default=0)
+    dk.add_argument("--repeats", type=int, default=1,
+                    help="rounds, serial and Dask in alternating order (medians are shown)")
     dk.add_argument("--tmp", default=None, help="where the files are written (default: the "
                                                 "system's temporary directory)")
     args = p.parse_args(argv)
@@ -50,7 +52,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         from . import dask_bench
 
         print(dask_bench.run(files=args.files, points=args.points, workers=args.workers,
-                             threads=args.threads, seed=args.seed, folder=args.tmp))
+                             threads=args.threads, seed=args.seed, repeats=args.repeats,
+                             folder=args.tmp))
     elif args.which == "confidence":
         from . import confidence
 

@@ -4,6 +4,7 @@ turn, with a check that every output is the same file as the serial one."""
 from __future__ import annotations
 
 import logging
+import statistics
 import tempfile
 import time
 from pathlib import Path
@@ -37,53 +38,82 @@ def _check(results: list) -> None:
         raise RuntimeError(f"{len(bad)} file(s) failed, the first: {bad[0].error}")
 
 
-def run(*, files: int, points: int, workers: int, threads: int, seed: int = 0,
-        folder: str | None = None) -> str:
-    """The Markdown table: the serial run (one process, ``threads`` threads), then the Dask run
-    (a LocalCluster of ``workers`` single-threaded processes), throughput ratio and identity."""
+def _serial(paths, out, threads, seed):
+    t0 = time.perf_counter()
+    results = batch.estimate_files(paths, out, num_threads=threads, seed=seed)
+    seconds = time.perf_counter() - t0
+    _check(results)
+    return results, seconds
+
+
+def _on_dask(paths, out, workers, seed):
     import distributed
 
     from .. import dask as nglo_dask
 
+    t0 = time.perf_counter()
+    cluster = distributed.LocalCluster(
+        n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
+        silence_logs=logging.ERROR, env=nglo_dask.worker_env(1))
+    client = distributed.Client(cluster)
+    started = time.perf_counter() - t0
+    try:
+        t0 = time.perf_counter()
+        results = nglo_dask.estimate_files(paths, out, client=client, num_threads=1, seed=seed)
+        seconds = time.perf_counter() - t0
+    finally:
+        client.close()
+        cluster.close()
+    _check(results)
+    return results, seconds, started
+
+
+def run(*, files: int, points: int, workers: int, threads: int, seed: int = 0,
+        repeats: int = 1, folder: str | None = None) -> str:
+    """The Markdown table: the serial run (one process, ``threads`` threads) and the Dask run (a
+    fresh LocalCluster of ``workers`` single-threaded processes), ``repeats`` rounds in
+    alternating order (serial first in odd rounds), medians, and whether every output is the
+    same file as the serial run's."""
+    import distributed  # noqa: F401  (fails early without the dask extra)
+
+    serial_s, dask_s, start_s, ratios = [], [], [], []
+    same = compared = 0
     with tempfile.TemporaryDirectory(dir=folder) as tmp:
         tmp = Path(tmp)
         (tmp / "in").mkdir()
         paths = write_clouds(tmp / "in", files, points)
+        for r in range(repeats):
+            order = ("serial", "dask") if r % 2 == 0 else ("dask", "serial")
+            for which in order:
+                out = tmp / f"{which}{r}"
+                if which == "serial":
+                    serial, t = _serial(paths, out, threads, seed)
+                    serial_s.append(t)
+                else:
+                    on_dask, t, started = _on_dask(paths, out, workers, seed)
+                    dask_s.append(t)
+                    start_s.append(started)
+            ratios.append(serial_s[-1] / dask_s[-1])
+            same += sum(Path(a.output).read_bytes() == Path(b.output).read_bytes()
+                        for a, b in zip(serial, on_dask))
+            compared += files
 
-        t0 = time.perf_counter()
-        serial = batch.estimate_files(paths, tmp / "serial", num_threads=threads, seed=seed)
-        t_serial = time.perf_counter() - t0
-        _check(serial)
-
-        t0 = time.perf_counter()
-        cluster = distributed.LocalCluster(
-            n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
-            silence_logs=logging.ERROR, env=nglo_dask.worker_env(1))
-        client = distributed.Client(cluster)
-        t_start = time.perf_counter() - t0
-        try:
-            t0 = time.perf_counter()
-            on_dask = nglo_dask.estimate_files(paths, tmp / "dask", client=client, num_threads=1,
-                                               seed=seed)
-            t_dask = time.perf_counter() - t0
-        finally:
-            client.close()
-            cluster.close()
-        _check(on_dask)
-        same = sum(Path(a.output).read_bytes() == Path(b.output).read_bytes()
-                   for a, b in zip(serial, on_dask))
-
+    med = statistics.median
     total = files * points
-    rows = [("one process, files in turn (nglo_rt.batch)", f"1 x {threads}", t_serial),
-            ("Dask LocalCluster, tasks (nglo_rt.dask)", f"{workers} x 1", t_dask),
-            ("Dask LocalCluster, cluster start included", f"{workers} x 1", t_dask + t_start)]
+    rows = [("one process, files in turn (nglo_rt.batch)", f"1 x {threads}", med(serial_s)),
+            ("Dask LocalCluster, tasks (nglo_rt.dask)", f"{workers} x 1", med(dask_s)),
+            ("Dask LocalCluster, cluster start included", f"{workers} x 1",
+             med([d + s for d, s in zip(dask_s, start_s)]))]
     out = [f"{files} files of {points} points (NPY, procedural closed shapes), NGL + GVO, seed "
-           f"{seed}; each run loads the model in each of its processes", "",
+           f"{seed}; each run loads the model in each of its processes; median of {repeats} "
+           "round(s), serial and Dask in alternating order", "",
            "| run | processes x threads | wall (s) | files/s | points/s | throughput vs serial |",
            "|---|---|---|---|---|---|"]
     for name, shape, seconds in rows:
         out.append(f"| {name} | {shape} | {seconds:.1f} | {files / seconds:.3f} | "
-                   f"{total / seconds:,.0f} | {t_serial / seconds:.2f} |")
-    out += ["", f"LocalCluster start: {t_start:.1f} s. Outputs identical to the serial run's "
-                f"(whole files, byte for byte): {same}/{files}."]
+                   f"{total / seconds:,.0f} | {med(serial_s) / seconds:.2f} |")
+    out += ["", f"Per round, serial / Dask wall time: {', '.join(f'{x:.2f}' for x in ratios)} "
+                f"(median {med(ratios):.2f}). LocalCluster start: {med(start_s):.1f} s (median). "
+                f"Outputs identical to the serial run's (whole files, byte for byte): "
+                f"{same}/{compared}."]
     return "\n".join(out)
