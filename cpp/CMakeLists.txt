@@ -67,6 +67,7 @@ add_library(nglo_rt SHARED
   src/ray_parity.cpp
   src/scales.cpp
   src/sheets.cpp
+  src/tiles.cpp
   src/gvo.cpp
   src/ort_runtime.cpp
 )

@@ -168,7 +168,8 @@ class _Options(ctypes.Structure):
     _fields_ = [("struct_size", ctypes.c_size_t), ("seed", ctypes.c_uint64),
                 ("orient", ctypes.c_int), ("direction", ctypes.c_double * 3),
                 ("viewpoints", ctypes.c_void_p), ("viewpoint_count", ctypes.c_size_t),
-                ("cancel", ctypes.c_void_p)]
+                ("cancel", ctypes.c_void_p),
+                ("tile_points", ctypes.c_size_t)]
 
 
 class _Info(ctypes.Structure):

@@ -184,7 +184,8 @@ class _Options(ctypes.Structure):
     _fields_ = [("struct_size", ctypes.c_size_t), ("seed", ctypes.c_uint64),
                 ("orient", ctypes.c_int), ("direction", ctypes.c_double * 3),
                 ("viewpoints", ctypes.c_void_p), ("viewpoint_count", ctypes.c_size_t),
-                ("cancel", ctypes.POINTER(ctypes.c_int))]
+                ("cancel", ctypes.POINTER(ctypes.c_int)),
+                ("tile_points", ctypes.c_size_t)]
 
 
 def _c_estimator(lib, threads=2):

@@ -1,6 +1,7 @@
 // C ABI over the C++ core: every entry point catches everything and maps it to a status code.
 #include "nglo_rt/nglo_rt.h"
 
+#include <cstddef>
 #include <new>
 #include <stdexcept>
 #include <string>
@@ -20,6 +21,10 @@ struct nglo_estimator {
   nglo::Estimator impl;
   explicit nglo_estimator(const nglo::EstimatorOptions& o) : impl(o) {}
 };
+
+static_assert(NGLO_DEFAULT_TILE_POINTS == nglo::kDefaultTilePoints &&
+                  NGLO_MIN_TILE_POINTS == nglo::kMinTilePoints,
+              "the C API's tile limits are the core's");
 
 namespace {
 
@@ -147,6 +152,7 @@ void nglo_estimate_options_init(nglo_estimate_options* options) {
   options->struct_size = sizeof(nglo_estimate_options);
   options->orient = NGLO_ORIENT_AUTO;
   options->direction[2] = 1.0;
+  options->tile_points = NGLO_DEFAULT_TILE_POINTS;
 }
 
 nglo_status nglo_estimate_ex(const nglo_estimator* estimator, const double* points, size_t n,
@@ -157,11 +163,15 @@ nglo_status nglo_estimate_ex(const nglo_estimator* estimator, const double* poin
     nglo_estimate_options defaults;
     nglo_estimate_options_init(&defaults);
     const nglo_estimate_options& c = options ? *options : defaults;
-    require(c.struct_size == sizeof(nglo_estimate_options),
+    // The struct before tile_points was appended is accepted too (it ends where that begins).
+    constexpr size_t kWithoutTiles = offsetof(nglo_estimate_options, tile_points);
+    require(c.struct_size == sizeof(nglo_estimate_options) || c.struct_size == kWithoutTiles,
             "options.struct_size is not sizeof(nglo_estimate_options): call "
             "nglo_estimate_options_init first");
     nglo::EstimateOptions o;
     o.seed = c.seed;
+    o.tile_points = c.struct_size >= sizeof(nglo_estimate_options) ? c.tile_points
+                                                                   : nglo::kDefaultTilePoints;
     switch (c.orient) {
       case NGLO_ORIENT_AUTO: o.orient = nglo::Orient::Auto; break;
       case NGLO_ORIENT_OUTWARD: o.orient = nglo::Orient::Outward; break;

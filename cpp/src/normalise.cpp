@@ -7,7 +7,7 @@
 
 namespace nglo::detail {
 
-std::vector<double> scaled_to_unit_extent(const double* points, std::size_t n) {
+std::vector<double> scaled_to_unit_extent(const double* points, std::size_t n, int* exponent) {
   if (points == nullptr) throw std::invalid_argument("points is a null pointer");
   if (n == 0) throw std::invalid_argument("points is empty");
   double lo[3], hi[3];
@@ -25,6 +25,7 @@ std::vector<double> scaled_to_unit_extent(const double* points, std::size_t n) {
     throw std::invalid_argument("points span more than the float64 range (extent overflows)");
   if (extent == 0) throw std::invalid_argument("all points coincide: normals are undefined");
   const int e = std::ilogb(extent);  // extent * 2^-e in [1, 2)
+  if (exponent != nullptr) *exponent = e;
   std::vector<double> out(3 * n);
   bool overflow = false;
   for (std::size_t i = 0; i < 3 * n; ++i) {

@@ -11,7 +11,9 @@ namespace nglo::detail {
 // ordinary clouds give the same bits as before, and clouds of any scale in the float64 range
 // (1e-310 ... 1e308) give the same normals; an axis without spread whose scaled value would
 // overflow is set to 0. Throws std::invalid_argument when the points are not
-// finite, all coincide (no extent) or span more than the float64 range.
-std::vector<double> scaled_to_unit_extent(const double* points, std::size_t n);
+// finite, all coincide (no extent) or span more than the float64 range. *exponent, if not null,
+// receives e with scaled = points * 2^-e.
+std::vector<double> scaled_to_unit_extent(const double* points, std::size_t n,
+                                          int* exponent = nullptr);
 
 }  // namespace nglo::detail

@@ -82,10 +82,11 @@ bool python_signal_pending() {
 
 py::tuple estimate(const nglo::Estimator& self, const Points& points, std::uint64_t seed,
                    const std::string& orient, const std::vector<double>& direction,
-                   py::object viewpoints, bool with_confidence) {
+                   py::object viewpoints, bool with_confidence, std::size_t tile_points) {
   const std::size_t n = rows_of(points, "points");
   nglo::EstimateOptions o;
   o.seed = seed;
+  o.tile_points = tile_points;
   o.orient = orient_of(orient);
   if (direction.size() != 3) throw std::invalid_argument("direction must have 3 components");
   std::copy(direction.begin(), direction.end(), o.direction);
@@ -118,6 +119,9 @@ py::tuple estimate(const nglo::Estimator& self, const Points& points, std::uint6
   info["vertical_share"] = r.vertical_share;
   info["turned"] = r.turned;
   info["sheet_turned"] = r.sheet_turned;
+  info["tiles"] = r.tiles;
+  info["largest_tile"] = r.largest_tile;
+  info["tiles_turned"] = r.tiles_turned;
   info["ngl_flipped"] = r.ngl.flipped;
   info["outward_vote"] = r.ngl.outward_vote;
   info["parity_flipped"] = r.ngl.parity_flipped;
@@ -261,6 +265,8 @@ PYBIND11_MODULE(_core, m) {
       py::arg("axes"), py::arg("weights"), py::arg("sides"));
 
   m.attr("MAX_THREADS") = nglo::kMaxThreads;
+  m.attr("DEFAULT_TILE_POINTS") = nglo::kDefaultTilePoints;
+  m.attr("MIN_TILE_POINTS") = nglo::kMinTilePoints;
   m.def("hardware_threads", &nglo::hardware_threads);
   py::register_exception<nglo::Cancelled>(m, "Cancelled", PyExc_RuntimeError);
 
@@ -282,7 +288,7 @@ PYBIND11_MODULE(_core, m) {
       .def_property_readonly("min_points", &nglo::Estimator::min_points)
       .def("estimate", &estimate, py::arg("points"), py::kw_only(), py::arg("seed"),
            py::arg("orient"), py::arg("direction"), py::arg("viewpoints"),
-           py::arg("confidence"));
+           py::arg("confidence"), py::arg("tile_points") = nglo::kDefaultTilePoints);
 
   py::class_<nglo::GvoRefiner>(m, "GvoRefiner")
       .def(py::init([](const std::string& model_dir, const std::string& onnxruntime_library,

@@ -70,3 +70,13 @@ def resolve_threads(num_threads: int | None) -> int:
         except AttributeError:  # not on Linux
             return max(1, os.cpu_count() or 1)
     return as_count(num_threads, "num_threads", low=1, high=MAX_THREADS)
+
+
+def as_tile_points(value: Any, default: int, low: int) -> int:
+    """``tile_points``: ``None`` means ``default``; else 0 (never tile) or an int >= ``low``."""
+    if value is None:
+        return default
+    v = as_count(value, "tile_points", low=0, high=2**63 - 1)
+    if 0 < v < low:
+        raise ValueError(f"tile_points must be 0 (never tile) or at least {low}, got {v}")
+    return v

@@ -13,10 +13,12 @@ from typing import Any, Iterable
 import numpy as np
 
 from . import _core
-from ._validate import as_bool, as_count, as_points, resolve_threads
+from ._validate import as_bool, as_count, as_points, as_tile_points, resolve_threads
 from .orient import EstimateInfo, side_request
 
 MAX_SEED = 2**64 - 1
+DEFAULT_TILE_POINTS = int(_core.DEFAULT_TILE_POINTS)
+MIN_TILE_POINTS = int(_core.MIN_TILE_POINTS)
 
 
 class NormalEstimator:
@@ -35,12 +37,17 @@ class NormalEstimator:
     refine : bool
         ``True`` (default) adds GVO (the model is loaded here); ``False`` returns NGL's normals
         alone, about twice as fast and less accurate.
+    tile_points : int, optional
+        The default tile limit of :meth:`estimate` (see :func:`estimate`); ``None``:
+        ``DEFAULT_TILE_POINTS`` (2,000,000).
     """
 
-    def __init__(self, *, num_threads: int | None = None, seed: int = 0, refine: bool = True):
+    def __init__(self, *, num_threads: int | None = None, seed: int = 0, refine: bool = True,
+                 tile_points: int | None = None):
         self.num_threads = resolve_threads(num_threads)
         self.seed = as_count(seed, "seed", low=0, high=MAX_SEED)
         self.refine = as_bool(refine, "refine")
+        self.tile_points = as_tile_points(tile_points, DEFAULT_TILE_POINTS, MIN_TILE_POINTS)
         model_dir, library = "", ""
         if self.refine:
             from .gvo import MODELS_DIR, check_card, onnxruntime_library
@@ -52,12 +59,13 @@ class NormalEstimator:
 
     def estimate(self, points: Any, *, orient: Any = "auto", viewpoint: Any = None,
                  seed: int | None = None, return_confidence: bool = False,
-                 return_info: bool = False):
+                 return_info: bool = False, tile_points: int | None = None):
         """Oriented unit normals ``(N, 3)`` float32 for ``points`` ``(N, 3)`` (any real dtype), in
         input order.
 
-        ``orient``, ``viewpoint``: see :func:`estimate`. ``seed``: this call's seed (default:
-        the estimator's). With ``return_confidence`` also a confidence ``(N,)`` float32 in
+        ``orient``, ``viewpoint``, ``tile_points``: see :func:`estimate`. ``seed``,
+        ``tile_points``: this call's (default: the estimator's). With ``return_confidence`` also
+        a confidence ``(N,)`` float32 in
         [0, 1] (needs ``refine``); with ``return_info`` also an :class:`EstimateInfo`. The
         result is ``normals`` alone or a tuple ``(normals[, confidence][, info])``.
         """
@@ -66,6 +74,7 @@ class NormalEstimator:
         if return_confidence and not self.refine:
             raise ValueError("return_confidence needs refine=True (confidence comes from GVO)")
         seed = self.seed if seed is None else as_count(seed, "seed", low=0, high=MAX_SEED)
+        tile_points = as_tile_points(tile_points, self.tile_points, MIN_TILE_POINTS)
         pts = as_points(points, "points")
         if pts.shape[0] < self.min_points:
             hint = " (refine=False needs only 16)" if self.refine else ""
@@ -74,7 +83,7 @@ class NormalEstimator:
         mode, direction, viewpoints = side_request(orient, viewpoint, pts.shape[0])
         normals, confidence, info = self._core.estimate(
             pts, seed=seed, orient=mode, direction=list(direction), viewpoints=viewpoints,
-            confidence=return_confidence)
+            confidence=return_confidence, tile_points=tile_points)
         out = (normals,) + ((confidence,) if return_confidence else ())
         out += (EstimateInfo.from_core(info),) if return_info else ()
         return out[0] if len(out) == 1 else out
@@ -113,6 +122,7 @@ def estimate(
     seed: int = 0,
     return_confidence: bool = False,
     return_info: bool = False,
+    tile_points: int | None = None,
 ):
     """Oriented unit normals for every point.
 
@@ -143,6 +153,12 @@ def estimate(
         Also return a per-point confidence (needs ``refine``).
     return_info : bool
         Also return an :class:`EstimateInfo` saying which side rule was applied.
+    tile_points : int, optional
+        Clouds of more points are estimated in spatial tiles of at most this many points (plus
+        an overlap margin), one after another, so that memory is bounded by the tile; the tiles'
+        sides are reconciled on their overlaps and one side rule is applied to the whole cloud.
+        ``None``: ``DEFAULT_TILE_POINTS`` (2,000,000: smaller clouds are estimated whole);
+        ``0``: never tile; otherwise at least ``MIN_TILE_POINTS`` (10,000).
 
     Returns
     -------
@@ -155,6 +171,8 @@ def estimate(
     fraction of a second (KeyboardInterrupt).
     """
     pts = as_points(points, "points")  # bad input fails before any pipeline is loaded
+    tiles = as_tile_points(tile_points, DEFAULT_TILE_POINTS, MIN_TILE_POINTS)
     est = _estimator(resolve_threads(num_threads), as_bool(refine, "refine"))
     return est.estimate(pts, orient=orient, viewpoint=viewpoint, seed=seed,
-                        return_confidence=return_confidence, return_info=return_info)
+                        return_confidence=return_confidence, return_info=return_info,
+                        tile_points=tiles)

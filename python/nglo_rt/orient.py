@@ -25,7 +25,10 @@ class EstimateInfo:
     ``"viewpoint"`` (as asked). ``closed``: the ray check found an inside; ``rays_decided``: the
     share of its rays whose parity decided (closed clouds >= 0.5); ``vertical_share``: normals
     within 30 degrees of the z axis; ``turned``: the share of normals that the direction,
-    viewpoint, up or view rule turned round one by one.
+    viewpoint, up or view rule turned round one by one. ``tiles``: the number of spatial tiles the
+    cloud was estimated in (1: whole; see ``tile_points``); ``largest_tile``: the points of the
+    largest tile with its overlap margin (what memory grows with); ``tiles_turned``: the share
+    of points whose tile the reconciliation of the tiles' sides turned round.
     """
 
     side: str
@@ -36,6 +39,9 @@ class EstimateInfo:
     turned: float
     sheet_turned: float
     seconds: dict
+    tiles: int = 1
+    largest_tile: int = 0
+    tiles_turned: float = 0.0
 
     @classmethod
     def from_core(cls, info: dict) -> "EstimateInfo":

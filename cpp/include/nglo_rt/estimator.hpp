@@ -30,12 +30,21 @@ enum class Orient {
   Viewpoint,  // towards the sensor: one position for all points, or one per point
 };
 
+// Clouds of more points than EstimateOptions::tile_points are estimated tile by tile.
+constexpr std::size_t kDefaultTilePoints = 2000000;
+constexpr std::size_t kMinTilePoints = 10000;  // the smallest limit accepted (0: never tile)
+
 struct NGLO_API EstimateOptions {
   std::uint64_t seed = 0;
   Orient orient = Orient::Auto;
   double direction[3] = {0, 0, 1};    // Orient::Direction: any non-zero vector
   const double* viewpoints = nullptr;  // Orient::Viewpoint: 1 x 3 or n x 3, the cloud's units
   std::size_t viewpoint_count = 0;     // 1 or n
+  // Above this many points the cloud is cut into spatial tiles of at most this many points (plus
+  // an overlap margin), estimated one after another, and their sides reconciled (docs/design.md,
+  // "Tiles"). 0: never tile; otherwise at least kMinTilePoints. Clouds at or below the limit are
+  // estimated whole.
+  std::size_t tile_points = kDefaultTilePoints;
   // Polled on the calling thread every few milliseconds; returning true ends the call with
   // nglo::Cancelled.
   std::function<bool()> interrupted;
@@ -68,6 +77,9 @@ struct NGLO_API EstimateInfo {
   double vertical_share = 0;      // share of normals within 30 deg of the z axis
   double turned = 0;              // share of normals the side rule turned round point by point
   double sheet_turned = 0;        // open clouds: share turned to make each connected sheet agree
+  std::size_t tiles = 1;          // tiles the cloud was estimated in (1: whole)
+  std::size_t largest_tile = 0;   // points of the largest tile with its margin (whole: n)
+  double tiles_turned = 0;        // tiled: share of points whose tile the reconciliation turned
   NglReport ngl;
   EstimateSeconds seconds;
 };

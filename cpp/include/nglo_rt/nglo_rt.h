@@ -104,7 +104,16 @@ typedef struct nglo_estimate_options {
   const volatile int* cancel; /* optional: another thread (or a signal handler) sets *cancel to
                                  non-zero to end the call early with NGLO_CANCELLED (within a
                                  few milliseconds) */
+  /* Appended after cancel (struct_size tells the two layouts apart): clouds of more points
+   * are estimated in spatial tiles of at most this many points plus an overlap margin, their
+   * sides reconciled (memory bounded by the tile). NGLO_DEFAULT_TILE_POINTS by default; 0:
+   * never tile; otherwise at least NGLO_MIN_TILE_POINTS. A caller built against the older
+   * struct (struct_size without this field) gets the default. */
+  size_t tile_points;
 } nglo_estimate_options;
+
+#define NGLO_DEFAULT_TILE_POINTS 2000000
+#define NGLO_MIN_TILE_POINTS 10000
 
 /* Fills *options with the defaults (always call it first: later versions may add fields). */
 NGLO_API void nglo_estimate_options_init(nglo_estimate_options* options);

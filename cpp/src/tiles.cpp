@@ -1,0 +1,237 @@
+#include "tiles.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <numeric>
+#include <queue>
+#include <tuple>
+
+#include "orient.hpp"
+
+namespace nglo::detail {
+
+namespace {
+
+void turn_all(float* normals, std::size_t n) {
+  for (std::size_t i = 0; i < 3 * n; ++i) normals[i] = -normals[i];
+}
+
+// As orient.cpp's rule: the whole field turns if most normals face away from target(i); then
+// each normal facing away by more than `tolerance` (a cosine) is turned on its own.
+template <class Target>
+double face_targets(std::size_t n, Target&& target, float* normals, double tolerance) {
+  auto cosine = [&](std::size_t i) {
+    double t[3];
+    target(i, t);
+    const double len = std::sqrt(t[0] * t[0] + t[1] * t[1] + t[2] * t[2]);
+    if (!(len > 0) || !std::isfinite(len)) return 0.0;
+    const float* v = normals + 3 * i;
+    return (v[0] * t[0] + v[1] * t[1] + v[2] * t[2]) / len;
+  };
+  double sum = 0;
+  for (std::size_t i = 0; i < n; ++i) sum += cosine(i);
+  if (sum < 0) turn_all(normals, n);
+  std::size_t turned = 0;
+  for (std::size_t i = 0; i < n; ++i) {
+    if (cosine(i) >= -tolerance) continue;
+    float* v = normals + 3 * i;
+    for (int d = 0; d < 3; ++d) v[d] = -v[d];
+    ++turned;
+  }
+  return double(turned) / double(n);
+}
+
+std::uint64_t splitmix64(std::uint64_t x) {
+  x += 0x9e3779b97f4a7c15ULL;
+  x = (x ^ (x >> 30)) * 0xbf58476d1ce4e5b9ULL;
+  x = (x ^ (x >> 27)) * 0x94d049bb133111ebULL;
+  return x ^ (x >> 31);
+}
+
+void bounds(const double* points, const std::uint32_t* idx, std::size_t m, double* box) {
+  for (int d = 0; d < 3; ++d) box[d] = box[3 + d] = points[3 * std::size_t(idx[0]) + d];
+  for (std::size_t k = 0; k < m; ++k)
+    for (int d = 0; d < 3; ++d) {
+      const double v = points[3 * std::size_t(idx[k]) + d];
+      box[d] = std::min(box[d], v);
+      box[3 + d] = std::max(box[3 + d], v);
+    }
+}
+
+void split(const double* points, std::uint32_t* idx, std::size_t m, std::size_t base,
+           std::size_t limit, TilePlan& plan) {
+  if (m <= limit) {
+    plan.begin.push_back(base + m);
+    return;
+  }
+  double box[6];
+  bounds(points, idx, m, box);
+  int axis = 0;
+  for (int d = 1; d < 3; ++d)
+    if (box[3 + d] - box[d] > box[3 + axis] - box[axis]) axis = d;
+  const std::size_t half = m / 2;
+  // Ties by index: a strict order, so the split does not depend on the input's arrangement.
+  std::nth_element(idx, idx + half, idx + m, [&](std::uint32_t a, std::uint32_t b) {
+    const double va = points[3 * std::size_t(a) + axis], vb = points[3 * std::size_t(b) + axis];
+    return va < vb || (va == vb && a < b);
+  });
+  split(points, idx, half, base, limit, plan);
+  split(points, idx + half, m - half, base + half, limit, plan);
+}
+
+}  // namespace
+
+TilePlan plan_tiles(const double* points, std::size_t n, std::size_t tile_points) {
+  TilePlan plan;
+  plan.order.resize(n);
+  std::iota(plan.order.begin(), plan.order.end(), 0u);
+  plan.begin.push_back(0);
+  split(points, plan.order.data(), n, 0, std::max<std::size_t>(tile_points, 1), plan);
+  plan.box.resize(6 * plan.count());
+  for (std::size_t t = 0; t < plan.count(); ++t)
+    bounds(points, &plan.order[plan.begin[t]], plan.size(t), &plan.box[6 * t]);
+  return plan;
+}
+
+void tile_margin(const TilePlan& plan, const double* points, std::size_t t, double margin,
+                 std::vector<std::uint32_t>& point, std::vector<std::uint32_t>& owner) {
+  point.clear();
+  owner.clear();
+  double lo[3], hi[3];
+  for (int d = 0; d < 3; ++d) {
+    lo[d] = plan.box[6 * t + d] - margin;
+    hi[d] = plan.box[6 * t + 3 + d] + margin;
+  }
+  for (std::size_t u = 0; u < plan.count(); ++u) {
+    if (u == t) continue;
+    const double* b = &plan.box[6 * u];
+    bool touches = true;
+    for (int d = 0; d < 3; ++d) touches = touches && b[d] <= hi[d] && b[3 + d] >= lo[d];
+    if (!touches) continue;
+    for (std::size_t k = plan.begin[u]; k < plan.begin[u + 1]; ++k) {
+      const std::uint32_t i = plan.order[k];
+      const double* p = points + 3 * std::size_t(i);
+      bool inside = true;
+      for (int d = 0; d < 3; ++d) inside = inside && p[d] >= lo[d] && p[d] <= hi[d];
+      if (!inside) continue;
+      point.push_back(i);
+      owner.push_back(static_cast<std::uint32_t>(u));
+    }
+  }
+}
+
+std::vector<signed char> reconcile_tiles(const TilePlan& plan, const TileAgreement& agreement,
+                                         std::vector<std::uint32_t>& component) {
+  const std::size_t tiles = plan.count();
+  std::vector<std::vector<std::pair<std::uint32_t, double>>> adjacent(tiles);
+  for (const auto& [key, w] : agreement) {
+    adjacent[key.first].push_back({key.second, w});
+    adjacent[key.second].push_back({key.first, w});
+  }
+  std::vector<std::uint32_t> order(tiles);
+  std::iota(order.begin(), order.end(), 0u);
+  std::stable_sort(order.begin(), order.end(), [&](std::uint32_t a, std::uint32_t b) {
+    return plan.size(a) > plan.size(b);
+  });
+  std::vector<signed char> sign(tiles, 0);
+  component.assign(tiles, 0);
+  std::uint32_t groups = 0;
+  using Edge = std::tuple<double, std::uint32_t, std::uint32_t, signed char>;  // |w|, -to, from
+  for (std::uint32_t start : order) {
+    if (sign[start] != 0) continue;
+    const std::uint32_t group = groups++;
+    sign[start] = 1;
+    component[start] = group;
+    std::priority_queue<Edge> frontier;
+    auto offer = [&](std::uint32_t from) {
+      for (const auto& [to, w] : adjacent[from])
+        if (sign[to] == 0 && w != 0)
+          frontier.emplace(std::fabs(w), UINT32_MAX - to, from, w < 0 ? -1 : 1);
+    };
+    offer(start);
+    while (!frontier.empty()) {
+      const auto [strength, neg_to, from, agree] = frontier.top();
+      frontier.pop();
+      const std::uint32_t to = UINT32_MAX - neg_to;
+      if (sign[to] != 0) continue;
+      sign[to] = static_cast<signed char>(sign[from] * agree);
+      component[to] = group;
+      offer(to);
+    }
+  }
+  return sign;
+}
+
+void apply_tiled_side_rule(const double* points, std::size_t n, const EstimateOptions& options,
+                           float* normals, EstimateInfo& info) {
+  constexpr double kCos30 = 0.8660254037844386;
+  std::size_t vertical = 0;
+  for (std::size_t i = 0; i < n; ++i) vertical += std::fabs(normals[3 * i + 2]) >= kCos30;
+  info.vertical_share = double(vertical) / double(n);
+  info.turned = 0;
+  switch (options.orient) {
+    case Orient::Outward:
+      info.side = SideRule::Outward;
+      return;
+    case Orient::Direction: {
+      const double* v = options.direction;
+      info.side = SideRule::Direction;
+      info.turned = face_targets(n, [v](std::size_t, double* t) {
+        for (int d = 0; d < 3; ++d) t[d] = v[d];
+      }, normals, kGrazing);
+      return;
+    }
+    case Orient::Viewpoint: {
+      const double* s = options.viewpoints;
+      const std::size_t stride = options.viewpoint_count == 1 ? 0 : 3;
+      info.side = SideRule::Viewpoint;
+      info.turned = face_targets(n, [&](std::size_t i, double* t) {
+        for (int d = 0; d < 3; ++d) t[d] = s[stride * i + d] - points[3 * i + d];
+      }, normals, kGrazing);
+      return;
+    }
+    case Orient::Auto:
+      break;
+  }
+  if (info.closed || !info.parity_checked) {  // an inside, or too noisy to tell: outward
+    info.side = SideRule::Outward;
+    return;
+  }
+  if (info.vertical_share >= kTerrainShare) {
+    info.side = SideRule::Up;
+    info.turned = face_targets(n, [](std::size_t, double* t) {
+      t[0] = 0, t[1] = 0, t[2] = 1;
+    }, normals, kClearlyDown);
+    return;
+  }
+  info.side = SideRule::Bulge;  // the side the cloud bulges to: n . (p - c) > 0 on the whole
+  double c[3] = {0, 0, 0}, bulge = 0;
+  for (std::size_t i = 0; i < n; ++i)
+    for (int d = 0; d < 3; ++d) c[d] += points[3 * i + d];
+  for (int d = 0; d < 3; ++d) c[d] /= double(n);
+  for (std::size_t i = 0; i < n; ++i)
+    for (int d = 0; d < 3; ++d) bulge += normals[3 * i + d] * (points[3 * i + d] - c[d]);
+  if (bulge < 0) turn_all(normals, n);
+}
+
+std::uint64_t tile_seed(std::uint64_t seed, std::uint64_t k) {
+  return k == 0 ? splitmix64(seed ^ 0x5a3b1e7c0d2f4961ULL) : splitmix64(seed + splitmix64(k));
+}
+
+std::vector<std::uint32_t> sample_points(std::size_t n, std::size_t wanted) {
+  std::vector<std::uint32_t> out;
+  if (wanted >= n) {
+    out.resize(n);
+    std::iota(out.begin(), out.end(), 0u);
+    return out;
+  }
+  const double share = double(wanted) / double(n);
+  const auto threshold = static_cast<std::uint64_t>(share * 9007199254740992.0);  // 2^53
+  out.reserve(wanted + wanted / 8 + 16);
+  for (std::size_t i = 0; i < n; ++i)
+    if ((splitmix64(i ^ 0x7f4a7c159e3779b9ULL) >> 11) < threshold)
+      out.push_back(static_cast<std::uint32_t>(i));
+  return out;
+}
+
+}  // namespace nglo::detail
