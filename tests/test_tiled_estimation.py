@@ -157,3 +157,20 @@ def test_c_api_tile_points_default_validation_and_older_struct():
         np.testing.assert_array_equal(out, nglo_rt.estimate(pts, num_threads=2))
     finally:
         lib.nglo_estimator_destroy(est)
+
+
+def test_cli_tile_points(tmp_path, capsys):
+    from nglo_rt import cli
+
+    pts, _ = torus(800, np.random.default_rng(9))
+    src = tmp_path / "in.npy"
+    np.save(src, pts)
+    assert cli.main(["estimate", str(src), "-o", str(tmp_path / "x.npy"), "--tile-points", "50"]) == 2
+    assert "0 (never tile) or at least 10000" in capsys.readouterr().err
+    outputs = []
+    for extra in ([], ["--tile-points", "10000"], ["--tile-points", "0"]):
+        out = tmp_path / f"out{len(outputs)}.ply"
+        assert cli.main(["estimate", str(src), "-o", str(out), "--no-refine", "--threads", "2",
+                         "-q", *extra]) == 0
+        outputs.append(out.read_bytes())
+    assert outputs[0] == outputs[1] == outputs[2]  # below the limit: the cloud is estimated whole

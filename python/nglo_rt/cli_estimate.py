@@ -51,6 +51,19 @@ def _three_numbers(text: str) -> tuple[float, float, float]:
     return values
 
 
+def _tile_points_value(text: str) -> int:
+    from .estimate import MIN_TILE_POINTS
+
+    try:
+        value = int(text.replace("_", ""))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number of points, got {text!r}") from None
+    if value != 0 and not MIN_TILE_POINTS <= value < 2**63:
+        raise argparse.ArgumentTypeError(
+            f"expected 0 (never tile) or at least {MIN_TILE_POINTS} points, got {text!r}")
+    return value
+
+
 def _orient_value(text: str) -> str | tuple[float, float, float]:
     word = text.strip().lower()
     if word in ORIENT_WORDS:
@@ -116,6 +129,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--refine", action=argparse.BooleanOptionalAction, default=True,
                    help="refine NGL's normals with GVO (needs 512 points; default). --no-refine: "
                         "NGL alone, about twice as fast, less accurate (docs/design.md)")
+    p.add_argument("--tile-points", type=_tile_points_value, default=None, metavar="N",
+                   help="clouds of more points are estimated in spatial tiles of at most N "
+                        "points plus an overlap margin, memory bounded by the tile (default "
+                        "2000000; 0: never tile; docs/design.md)")
     p.add_argument("--confidence", action="store_true",
                    help="also write a per-point 'confidence' in [0, 1] (GVO's: not with --no-refine)")
     p.add_argument("--ascii", action="store_true", help="write ASCII rather than binary PLY")
@@ -258,7 +275,8 @@ def _estimate(args: argparse.Namespace, points: np.ndarray, side: dict,
     if est is None:
         est = _new_estimator(args.threads, args.seed, args.refine)
     try:
-        out = est.estimate(points, **side, return_confidence=args.confidence, return_info=True)
+        out = est.estimate(points, **side, return_confidence=args.confidence, return_info=True,
+                           tile_points=getattr(args, "tile_points", None))
         if args.confidence:
             return out
         normals, info = out
@@ -346,6 +364,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         many = len(args.input) > 1 or args.dask is not None or args.workers is not None
         if many:  # several inputs into a directory: nglo_rt.batch
             from . import batch
+
+            if args.tile_points is not None:
+                parser.error("--tile-points applies to a single input (several inputs and "
+                             "--dask use the default limit)")
 
             batch.check_cli_args(args, parser.error)
         else:

@@ -47,8 +47,29 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help="rounds, serial and Dask in alternating order (medians are shown)")
     dk.add_argument("--tmp", default=None, help="where the files are written (default: the "
                                                 "system's temporary directory)")
+    sc = sub.add_parser("scale", help="time, peak memory and accuracy from 100k points to "
+                                      "millions (tiled above --tile-points; fresh process each)")
+    sc.add_argument("--sizes", type=_int_list, default=[100_000, 1_000_000, 2_000_000],
+                    metavar="N,N,...", help="cloud sizes (e.g. add 10000000 where memory and "
+                                           "time allow)")
+    sc.add_argument("--tile-points", type=int, default=None, metavar="N",
+                    help="tile limit of the size runs (default: the library's, 2,000,000)")
+    sc.add_argument("--compare", type=_int_list, default=[2_000_000], metavar="N,N,...",
+                    help="sizes run both untiled and tiled (0: none)")
+    sc.add_argument("--compare-tile-points", type=int, default=1_000_000, metavar="N",
+                    help="tile limit of the tiled run of --compare")
+    sc.add_argument("--shape", default="donut", help="procedural shape (default donut)")
+    sc.add_argument("--threads", type=int, default=2)
+    sc.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)
-    if args.which == "dask":
+    if args.which == "scale":
+        from . import scale
+
+        print(scale.run(sizes=args.sizes, compare=[n for n in args.compare if n > 0],
+                        compare_tile_points=args.compare_tile_points,
+                        tile_points=args.tile_points, shape=args.shape, threads=args.threads,
+                        seed=args.seed))
+    elif args.which == "dask":
         from . import dask_bench
 
         print(dask_bench.run(files=args.files, points=args.points, workers=args.workers,
