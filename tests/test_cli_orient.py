@@ -197,7 +197,7 @@ class Spy:
         pass
 
     def estimate(self, points, *, orient="auto", viewpoint=None, seed=None,
-                 return_confidence=False, return_info=False):
+                 return_confidence=False, return_info=False, tile_points=None):
         Spy.calls.append({"orient": orient, "viewpoint": viewpoint})
         d = points - points.mean(axis=0)
         normals = (d / np.linalg.norm(d, axis=1, keepdims=True)).astype(np.float32)
