@@ -1,6 +1,9 @@
-"""nglo_rt.knn against brute force, on random and adversarial inputs, and its input validation."""
+"""nglo_rt.knn and nglo_rt.KDTree against brute force, on random and adversarial inputs, and
+their input validation."""
 
 from __future__ import annotations
+
+import threading
 
 import numpy as np
 import pytest
@@ -36,7 +39,7 @@ def assert_matches_brute_force(points, queries, k, indices, distances, *, rtol=1
 @pytest.mark.parametrize("n,k", [(1, 1), (2, 2), (50, 1), (200, 8), (500, 64), (300, 300)])
 def test_random_self_query(n, k):
     pts = np.random.default_rng(n + k).normal(size=(n, 3))
-    idx, dist = nglo_rt.knn(pts, k)
+    dist, idx = nglo_rt.knn(pts, k)
     assert_matches_brute_force(pts, None, k, idx, dist)
     np.testing.assert_array_equal(idx, brute_force(pts, pts, k)[0])  # no ties in random data
     np.testing.assert_array_equal(idx[:, 0], np.arange(n))
@@ -46,7 +49,7 @@ def test_random_self_query(n, k):
 def test_separate_queries_and_threads(threads):
     rng = np.random.default_rng(7)
     pts, qs = rng.random((400, 3)), rng.random((1000, 3)) * 1.4 - 0.2  # some queries outside
-    idx, dist = nglo_rt.knn(pts, 10, queries=qs, num_threads=threads)
+    dist, idx = nglo_rt.knn(pts, 10, queries=qs, num_threads=threads)
     assert_matches_brute_force(pts, qs, 10, idx, dist)
     np.testing.assert_array_equal(idx, brute_force(pts, qs, 10)[0])
 
@@ -66,7 +69,7 @@ def test_exact_ties_are_ordered_by_index():
     pts = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
     pts = pts[np.random.default_rng(3).permutation(len(pts))]
     for k in (7, 19, 27, 100):
-        idx, dist = nglo_rt.knn(pts, k)
+        dist, idx = nglo_rt.knn(pts, k)
         assert_matches_brute_force(pts, None, k, idx, dist)
         ref = brute_force(pts, pts, k)[0]
         # Self first, then (distance, index) order: equal to brute force except where the query
@@ -77,7 +80,7 @@ def test_exact_ties_are_ordered_by_index():
 def test_duplicate_points_self_first_then_by_index():
     base = np.random.default_rng(4).random((30, 3))
     pts = np.concatenate([base, base, base])  # every point three times
-    idx, dist = nglo_rt.knn(pts, 3)
+    dist, idx = nglo_rt.knn(pts, 3)
     n = len(base)
     np.testing.assert_array_equal(idx[:, 0], np.arange(3 * n))
     np.testing.assert_array_equal(dist, 0.0)
@@ -88,7 +91,7 @@ def test_duplicate_points_self_first_then_by_index():
 
 def test_all_points_identical():
     pts = np.ones((10, 3))
-    idx, dist = nglo_rt.knn(pts, 10)
+    dist, idx = nglo_rt.knn(pts, 10)
     for i in range(10):
         assert idx[i].tolist() == [i] + [j for j in range(10) if j != i]
     np.testing.assert_array_equal(dist, 0.0)
@@ -105,20 +108,20 @@ def test_all_points_identical():
 def test_degenerate_layouts(make):
     t = np.random.default_rng(5).random(400)
     pts = make(t)
-    idx, dist = nglo_rt.knn(pts, 12)
+    dist, idx = nglo_rt.knn(pts, 12)
     assert_matches_brute_force(pts, None, 12, idx, dist)
 
 
 def test_k_equals_n_returns_every_point():
     pts = np.random.default_rng(6).random((64, 3))
-    idx, _ = nglo_rt.knn(pts, 64)
+    _, idx = nglo_rt.knn(pts, 64)
     np.testing.assert_array_equal(np.sort(idx, axis=1), np.tile(np.arange(64), (64, 1)))
 
 
 def test_single_point():
-    idx, dist = nglo_rt.knn([[1.0, 2.0, 3.0]], 1)
+    dist, idx = nglo_rt.knn([[1.0, 2.0, 3.0]], 1)
     assert idx.tolist() == [[0]] and dist.tolist() == [[0.0]]
-    idx, dist = nglo_rt.knn([[1.0, 2.0, 3.0]], 1, queries=[[1.0, 2.0, 5.0]])
+    dist, idx = nglo_rt.knn([[1.0, 2.0, 3.0]], 1, queries=[[1.0, 2.0, 5.0]])
     assert idx.tolist() == [[0]] and dist.tolist() == [[2.0]]
 
 
@@ -126,7 +129,7 @@ def test_large_offsets_keep_float64_precision():
     rng = np.random.default_rng(8)
     local = rng.random((2000, 3))  # a 1 m cloud...
     pts = local + np.array([4.5e6, 5.2e6, 1.0e6])  # ...georeferenced
-    idx, dist = nglo_rt.knn(pts, 16)
+    dist, idx = nglo_rt.knn(pts, 16)
     ref_idx, ref_d = brute_force(local, local, 16)
     np.testing.assert_array_equal(idx, ref_idx)
     np.testing.assert_allclose(dist, ref_d, rtol=1e-5, atol=1e-7)
@@ -135,22 +138,22 @@ def test_large_offsets_keep_float64_precision():
 @pytest.mark.parametrize("dtype", [np.float32, np.float64, np.int32, np.int64, np.uint8])
 def test_real_dtypes_accepted(dtype):
     pts = (np.random.default_rng(9).random((100, 3)) * 50).astype(dtype)
-    idx, dist = nglo_rt.knn(pts, 5)
+    dist, idx = nglo_rt.knn(pts, 5)
     assert_matches_brute_force(pts, None, 5, idx, dist)
 
 
 def test_non_contiguous_and_list_inputs():
     big = np.random.default_rng(10).random((200, 6))
     view = big[::2, ::2]  # strided, not contiguous
-    idx, dist = nglo_rt.knn(view, 4)
+    dist, idx = nglo_rt.knn(view, 4)
     assert_matches_brute_force(view, None, 4, idx, dist)
-    idx2, _ = nglo_rt.knn(view.tolist(), 4)
+    _, idx2 = nglo_rt.knn(view.tolist(), 4)
     np.testing.assert_array_equal(idx, idx2)
 
 
 def test_integer_like_k_and_queries_outside_cloud():
     pts = np.random.default_rng(11).random((50, 3))
-    idx, dist = nglo_rt.knn(pts, np.int64(3), queries=np.full((2, 3), 1e3))
+    dist, idx = nglo_rt.knn(pts, np.int64(3), queries=np.full((2, 3), 1e3))
     assert_matches_brute_force(pts, np.full((2, 3), 1e3), 3, idx, dist)
 
 
@@ -217,3 +220,137 @@ def test_core_rejects_bad_input_without_crashing():
         nglo_rt._core.KnnIndex(np.array([[0.0, np.nan, 0.0]]))
     with pytest.raises(ValueError, match="empty"):
         nglo_rt._core.KnnIndex(np.zeros((0, 3)))
+
+
+# --- KDTree --------------------------------------------------------------------------------
+
+
+def test_knn_returns_distances_then_indices():
+    pts = np.random.default_rng(12).random((40, 3))
+    first, second = nglo_rt.knn(pts, 4)
+    assert first.dtype == np.float32 and second.dtype == np.int64  # SciPy's order
+    first, second = nglo_rt.KDTree(pts).query(pts[:3], 4)
+    assert first.dtype == np.float32 and second.dtype == np.int64
+
+
+@pytest.mark.parametrize("k", [1, 7, 19, 27, 100])
+def test_kdtree_query_matches_brute_force_with_ties_by_index(k):
+    # A shuffled lattice and queries on lattice points, half-way points and outside: many exact
+    # ties, which must come back ordered by index.
+    g = np.arange(6, dtype=np.float64)
+    pts = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    pts = pts[np.random.default_rng(13).permutation(len(pts))]
+    qs = np.concatenate([pts[:20], pts[20:40] + 0.5, [[-3.0, 2.0, 9.0], [2.5, 2.5, 2.5]]])
+    tree = nglo_rt.KDTree(pts)
+    dist, idx = tree.query(qs, k)
+    ref_idx, ref_d = brute_force(pts, qs, k)
+    np.testing.assert_array_equal(idx, ref_idx)
+    np.testing.assert_allclose(dist, ref_d, rtol=1e-6, atol=1e-6)
+    assert dist.shape == idx.shape == (len(qs), k)
+
+
+def test_kdtree_query_self_matches_brute_force():
+    pts = np.random.default_rng(14).normal(size=(300, 3))
+    dist, idx = nglo_rt.KDTree(pts).query_self(9)
+    assert_matches_brute_force(pts, None, 9, idx, dist)
+    np.testing.assert_array_equal(idx, brute_force(pts, pts, 9)[0])
+    np.testing.assert_array_equal(idx[:, 0], np.arange(300))
+
+
+def test_kdtree_reuse_gives_the_results_of_knn():
+    rng = np.random.default_rng(15)
+    pts = rng.random((2000, 3)) + 1e5  # an offset, as georeferenced data has
+    tree = nglo_rt.KDTree(pts)
+    assert len(tree) == tree.n == 2000
+    for k, threads in [(1, 1), (8, 2), (33, 3), (8, 1)]:
+        qs = rng.random((500, 3)) * 1.2 - 0.1 + 1e5
+        for got, want in zip(tree.query(qs, k, num_threads=threads),
+                             nglo_rt.knn(pts, k, queries=qs, num_threads=threads)):
+            np.testing.assert_array_equal(got, want)
+        for got, want in zip(tree.query_self(k, num_threads=threads),
+                             nglo_rt.knn(pts, k, num_threads=threads)):
+            np.testing.assert_array_equal(got, want)
+
+
+def test_kdtree_keeps_its_own_copy():
+    pts = np.random.default_rng(16).random((100, 3))
+    tree = nglo_rt.KDTree(pts)
+    before = tree.query_self(5)
+    pts[:] = 0.0
+    for got, want in zip(tree.query_self(5), before):
+        np.testing.assert_array_equal(got, want)
+
+
+def test_kdtree_from_several_python_threads():
+    rng = np.random.default_rng(17)
+    pts, qs = rng.random((20_000, 3)), rng.random((20_000, 3))
+    tree = nglo_rt.KDTree(pts)
+    want = tree.query(qs, 16, num_threads=1)
+    got = [None] * 4
+
+    def work(i):
+        got[i] = tree.query(qs, 16, num_threads=1)
+
+    workers = [threading.Thread(target=work, args=(i,)) for i in range(4)]
+    for w in workers:
+        w.start()
+    for w in workers:
+        w.join()
+    for g in got:
+        np.testing.assert_array_equal(g[0], want[0])
+        np.testing.assert_array_equal(g[1], want[1])
+
+
+@pytest.mark.parametrize(
+    "bad,match",
+    [
+        (np.zeros((5, 2)), r"points must have shape \(N, 3\), got shape \(5, 2\)"),
+        (np.zeros((0, 3)), r"points is empty"),
+        (np.zeros((4, 3), dtype=complex), r"points must hold real numbers.*complex128"),
+        (np.array([[0.0, np.nan, 0.0]]), r"points contains non-finite.*row 0"),
+    ],
+)
+def test_kdtree_bad_points(bad, match):
+    with pytest.raises(ValueError, match=match):
+        nglo_rt.KDTree(bad)
+
+
+def test_kdtree_bad_queries():
+    tree = nglo_rt.KDTree(np.random.default_rng(18).random((5, 3)))
+    with pytest.raises(ValueError, match=r"x must have shape \(N, 3\), got shape \(4, 4\)"):
+        tree.query(np.zeros((4, 4)), 1)
+    with pytest.raises(ValueError, match=r"x must have shape \(N, 3\), got shape \(3,\)"):
+        tree.query([0.0, 0.0, 0.0], 1)  # one position is still a (1, 3) array
+    with pytest.raises(ValueError, match=r"x contains non-finite.*row 1"):
+        tree.query([[0.0, 0.0, 0.0], [np.inf, 0.0, 0.0]], 1)
+    with pytest.raises(ValueError, match=r"x must hold real numbers"):
+        tree.query(np.zeros((2, 3), dtype=bool), 1)
+    with pytest.raises(TypeError, match=r"query_self\(k\)"):
+        tree.query(None, 1)
+
+
+@pytest.mark.parametrize("k,exc,match", [(0, ValueError, r"k must be \[1, 5\]"),
+                                         (6, ValueError, r"k must be \[1, 5\]"),
+                                         (2.0, TypeError, "k must be an integer"),
+                                         (True, TypeError, "k must be an integer")])
+def test_kdtree_bad_k(k, exc, match):
+    tree = nglo_rt.KDTree(np.random.default_rng(19).random((5, 3)))
+    with pytest.raises(exc, match=match):
+        tree.query(np.zeros((2, 3)), k)
+    with pytest.raises(exc, match=match):
+        tree.query_self(k)
+
+
+@pytest.mark.parametrize("threads,exc", [(0, ValueError), (257, ValueError), (1.5, TypeError)])
+def test_kdtree_bad_num_threads(threads, exc):
+    tree = nglo_rt.KDTree(np.zeros((5, 3)))
+    with pytest.raises(exc, match="num_threads"):
+        tree.query(np.zeros((2, 3)), 1, num_threads=threads)
+    with pytest.raises(exc, match="num_threads"):
+        tree.query_self(1, num_threads=threads)
+
+
+def test_kdtree_num_threads_is_keyword_only():
+    tree = nglo_rt.KDTree(np.zeros((5, 3)))
+    with pytest.raises(TypeError):
+        tree.query(np.zeros((2, 3)), 1, 2)

@@ -40,7 +40,7 @@ threads = st.integers(1, 4)
 @given(points=grid_clouds, data=st.data(), num_threads=threads)
 def test_knn_self_query_is_brute_force_order_with_ties_by_index(points, data, num_threads):
     k = data.draw(st.integers(1, len(points)), label="k")
-    idx, dist = nglo_rt.knn(points, k, num_threads=num_threads)
+    dist, idx = nglo_rt.knn(points, k, num_threads=num_threads)
     for i in range(len(points)):
         expected = _brute_order(points, points[i], self_index=i)[:k]
         np.testing.assert_array_equal(idx[i], expected)
@@ -53,7 +53,7 @@ def test_knn_self_query_is_brute_force_order_with_ties_by_index(points, data, nu
 def test_knn_queries_are_brute_force_order_with_ties_by_index(points, queries, data,
                                                               num_threads):
     k = data.draw(st.integers(1, len(points)), label="k")
-    idx, dist = nglo_rt.knn(points, k, queries=queries, num_threads=num_threads)
+    dist, idx = nglo_rt.knn(points, k, queries=queries, num_threads=num_threads)
     for q in range(len(queries)):
         np.testing.assert_array_equal(idx[q], _brute_order(points, queries[q], None)[:k])
 
@@ -72,7 +72,7 @@ def test_knn_distances_are_the_k_smallest(cloud, data, num_threads):
     unit, log_scale, offset = cloud
     points = unit * 10.0 ** log_scale + offset
     k = data.draw(st.integers(1, len(points)), label="k")
-    idx, dist = nglo_rt.knn(points, k, num_threads=num_threads)
+    dist, idx = nglo_rt.knn(points, k, num_threads=num_threads)
     centred = unit * 10.0 ** log_scale  # the same cloud without the offset: exact distances
     d = np.sqrt(((centred[:, None, :] - centred[None, :, :]) ** 2).sum(axis=2))
     # the offset rounds coordinates to float64's spacing at |offset|; distances are float32

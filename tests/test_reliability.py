@@ -307,7 +307,7 @@ def test_knn_refuses_extents_whose_squared_distances_overflow():
     with pytest.raises(ValueError, match="overflow float64"):
         nglo_rt.knn(np.array([[0, 0, 0], [1, 0, 0], [2e200, 0, 0]]), 3,
                     queries=np.array([[1e200, 0, 0]]))
-    idx, dist = nglo_rt.knn(np.array([[1e140, 0, 0], [0, 0, 0]]), 2)
+    dist, idx = nglo_rt.knn(np.array([[1e140, 0, 0], [0, 0, 0]]), 2)
     np.testing.assert_array_equal(idx, [[0, 1], [1, 0]])  # every row complete
 
 

@@ -9,6 +9,9 @@ NGL_DEFAULTS: dict[str, int | float | bool]
 def resolve_threads(requested: int) -> int: ...
 
 class KnnIndex:
+    """The C++ kd-tree (nglo::KnnIndex); the public wrapper is nglo_rt.KDTree. Queries return
+    (indices (M, k) int64, distances (M, k) float32), the C API's order, and release the GIL."""
+
     def __init__(self, points: npt.NDArray[np.float64]) -> None: ...
     def __len__(self) -> int: ...
     def query(
