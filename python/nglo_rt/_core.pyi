@@ -6,7 +6,36 @@ import numpy.typing as npt
 __version__: str
 NGL_DEFAULTS: dict[str, int | float | bool]
 
+MAX_THREADS: int
+DEFAULT_TILE_POINTS: int
+MIN_TILE_POINTS: int
+
 def resolve_threads(requested: int) -> int: ...
+def hardware_threads() -> int: ...
+
+class Cancelled(RuntimeError): ...
+
+class Estimator:
+    def __init__(
+        self, model_dir: str, onnxruntime_library: str, num_threads: int, refine: bool
+    ) -> None: ...
+    @property
+    def num_threads(self) -> int: ...
+    @property
+    def refine(self) -> bool: ...
+    @property
+    def min_points(self) -> int: ...
+    def estimate(
+        self,
+        points: npt.NDArray[np.float64],
+        *,
+        seed: int,
+        orient: str,
+        direction: list[float],
+        viewpoints: npt.NDArray[np.float64] | None,
+        confidence: bool,
+        tile_points: int = ...,
+    ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32] | None, dict[str, Any]]: ...
 
 class KnnIndex:
     """The C++ kd-tree (nglo::KnnIndex); the public wrapper is nglo_rt.KDTree. Queries return

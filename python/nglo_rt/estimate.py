@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import collections
 import threading
-from typing import Any, Iterable
+from typing import Any, Iterable, Literal, Tuple, Union, overload
 
 import numpy as np
 
@@ -17,6 +17,14 @@ from ._validate import as_bool, as_count, as_points, as_tile_points, resolve_thr
 from .orient import EstimateInfo, side_request
 
 MAX_SEED = 2**64 - 1
+
+# What estimate() returns for each combination of return_confidence / return_info (the
+# overloads below give type checkers the one that applies).
+Normals = np.ndarray  # (N, 3) float32
+WithConfidence = Tuple[np.ndarray, np.ndarray]  # normals, confidence (N,) float32
+WithInfo = Tuple[np.ndarray, EstimateInfo]
+WithBoth = Tuple[np.ndarray, np.ndarray, EstimateInfo]
+Result = Union[Normals, WithConfidence, WithInfo, WithBoth]
 DEFAULT_TILE_POINTS = int(_core.DEFAULT_TILE_POINTS)
 MIN_TILE_POINTS = int(_core.MIN_TILE_POINTS)
 
@@ -57,9 +65,31 @@ class NormalEstimator:
         self._core = _core.Estimator(model_dir, library, self.num_threads, self.refine)
         self.min_points = int(self._core.min_points)
 
+    @overload
+    def estimate(self, points: Any, *, orient: Any = ..., viewpoint: Any = ...,
+                 seed: int | None = ..., return_confidence: Literal[False] = ...,
+                 return_info: Literal[False] = ..., tile_points: int | None = ...) -> Normals: ...
+    @overload
+    def estimate(self, points: Any, *, orient: Any = ..., viewpoint: Any = ...,
+                 seed: int | None = ..., return_confidence: Literal[True],
+                 return_info: Literal[False] = ...,
+                 tile_points: int | None = ...) -> WithConfidence: ...
+    @overload
+    def estimate(self, points: Any, *, orient: Any = ..., viewpoint: Any = ...,
+                 seed: int | None = ..., return_confidence: Literal[False] = ...,
+                 return_info: Literal[True], tile_points: int | None = ...) -> WithInfo: ...
+    @overload
+    def estimate(self, points: Any, *, orient: Any = ..., viewpoint: Any = ...,
+                 seed: int | None = ..., return_confidence: Literal[True],
+                 return_info: Literal[True], tile_points: int | None = ...) -> WithBoth: ...
+    @overload
+    def estimate(self, points: Any, *, orient: Any = ..., viewpoint: Any = ...,
+                 seed: int | None = ..., return_confidence: bool = ...,
+                 return_info: bool = ..., tile_points: int | None = ...) -> Result: ...
+
     def estimate(self, points: Any, *, orient: Any = "auto", viewpoint: Any = None,
                  seed: int | None = None, return_confidence: bool = False,
-                 return_info: bool = False, tile_points: int | None = None):
+                 return_info: bool = False, tile_points: int | None = None) -> Result:
         """Oriented unit normals ``(N, 3)`` float32 for ``points`` ``(N, 3)`` (any real dtype), in
         input order.
 
@@ -84,14 +114,52 @@ class NormalEstimator:
         normals, confidence, info = self._core.estimate(
             pts, seed=seed, orient=mode, direction=list(direction), viewpoints=viewpoints,
             confidence=return_confidence, tile_points=tile_points)
-        out = (normals,) + ((confidence,) if return_confidence else ())
+        out: tuple[Any, ...] = (normals,) + ((confidence,) if return_confidence else ())
         out += (EstimateInfo.from_core(info),) if return_info else ()
         return out[0] if len(out) == 1 else out
 
-    def estimate_many(self, clouds: Iterable[Any], **options) -> list:
-        """:meth:`estimate` (with the same keyword options) for each cloud of an iterable, in
-        order."""
-        return [self.estimate(c, **options) for c in clouds]
+    @overload
+    def estimate_many(self, clouds: Iterable[Any], *, orient: Any = ..., viewpoint: Any = ...,
+                      seed: int | None = ..., return_confidence: Literal[False] = ...,
+                      return_info: Literal[False] = ...,
+                      tile_points: int | None = ...) -> list[Normals]: ...
+    @overload
+    def estimate_many(self, clouds: Iterable[Any], *, orient: Any = ..., viewpoint: Any = ...,
+                      seed: int | None = ..., return_confidence: Literal[True],
+                      return_info: Literal[False] = ...,
+                      tile_points: int | None = ...) -> list[WithConfidence]: ...
+    @overload
+    def estimate_many(self, clouds: Iterable[Any], *, orient: Any = ..., viewpoint: Any = ...,
+                      seed: int | None = ..., return_confidence: Literal[False] = ...,
+                      return_info: Literal[True],
+                      tile_points: int | None = ...) -> list[WithInfo]: ...
+    @overload
+    def estimate_many(self, clouds: Iterable[Any], *, orient: Any = ..., viewpoint: Any = ...,
+                      seed: int | None = ..., return_confidence: Literal[True],
+                      return_info: Literal[True],
+                      tile_points: int | None = ...) -> list[WithBoth]: ...
+    @overload
+    def estimate_many(self, clouds: Iterable[Any], *, orient: Any = ..., viewpoint: Any = ...,
+                      seed: int | None = ..., return_confidence: bool = ...,
+                      return_info: bool = ..., tile_points: int | None = ...) -> list[Result]: ...
+
+    def estimate_many(self, clouds: Iterable[Any], *, orient: Any = "auto", viewpoint: Any = None,
+                      seed: int | None = None, return_confidence: bool = False,
+                      return_info: bool = False, tile_points: int | None = None) -> list[Any]:
+        """:meth:`estimate` with the same options for each cloud of an iterable, in order: a list
+        of what :meth:`estimate` returns (normals, or tuples with ``return_confidence`` /
+        ``return_info``). The flags, ``seed`` and ``tile_points`` are checked before the first
+        cloud is estimated."""
+        return_confidence = as_bool(return_confidence, "return_confidence")
+        return_info = as_bool(return_info, "return_info")
+        if return_confidence and not self.refine:
+            raise ValueError("return_confidence needs refine=True (confidence comes from GVO)")
+        seed = self.seed if seed is None else as_count(seed, "seed", low=0, high=MAX_SEED)
+        tile_points = as_tile_points(tile_points, self.tile_points, MIN_TILE_POINTS)
+        return [self.estimate(c, orient=orient, viewpoint=viewpoint, seed=seed,
+                              return_confidence=return_confidence, return_info=return_info,
+                              tile_points=tile_points)
+                for c in clouds]
 
 
 # estimate() keeps a few loaded pipelines, by thread count and refine (the seed is per call).
@@ -112,6 +180,33 @@ def _estimator(num_threads: int, refine: bool) -> NormalEstimator:
         return est
 
 
+@overload
+def estimate(points: Any, *, orient: Any = ..., viewpoint: Any = ..., refine: bool = ...,
+             num_threads: int | None = ..., seed: int = ...,
+             return_confidence: Literal[False] = ..., return_info: Literal[False] = ...,
+             tile_points: int | None = ...) -> Normals: ...
+@overload
+def estimate(points: Any, *, orient: Any = ..., viewpoint: Any = ..., refine: bool = ...,
+             num_threads: int | None = ..., seed: int = ...,
+             return_confidence: Literal[True], return_info: Literal[False] = ...,
+             tile_points: int | None = ...) -> WithConfidence: ...
+@overload
+def estimate(points: Any, *, orient: Any = ..., viewpoint: Any = ..., refine: bool = ...,
+             num_threads: int | None = ..., seed: int = ...,
+             return_confidence: Literal[False] = ..., return_info: Literal[True],
+             tile_points: int | None = ...) -> WithInfo: ...
+@overload
+def estimate(points: Any, *, orient: Any = ..., viewpoint: Any = ..., refine: bool = ...,
+             num_threads: int | None = ..., seed: int = ...,
+             return_confidence: Literal[True], return_info: Literal[True],
+             tile_points: int | None = ...) -> WithBoth: ...
+@overload
+def estimate(points: Any, *, orient: Any = ..., viewpoint: Any = ..., refine: bool = ...,
+             num_threads: int | None = ..., seed: int = ...,
+             return_confidence: bool = ..., return_info: bool = ...,
+             tile_points: int | None = ...) -> Result: ...
+
+
 def estimate(
     points: Any,
     *,
@@ -123,7 +218,7 @@ def estimate(
     return_confidence: bool = False,
     return_info: bool = False,
     tile_points: int | None = None,
-):
+) -> Result:
     """Oriented unit normals for every point.
 
     Parameters
