@@ -1,4 +1,9 @@
-"""NGL: the per-cloud neural gradient fit (C++ core) that gives consistently oriented normals."""
+"""NGL: the per-cloud neural gradient fit (C++ core) that gives consistently oriented normals.
+
+Internal (not in ``nglo_rt.__all__``): NGL alone with adjustable :class:`NglSettings`, for the
+ablation and the tests. The public way to get NGL's normals is ``estimate(points, refine=False)``,
+which always uses the defaults.
+"""
 
 from __future__ import annotations
 
