@@ -58,3 +58,31 @@ def test_cli_prints_the_model_and_runtime_paths(capsys):
     assert (model_dir / "gvo_card.json").exists()
     assert main(["--onnxruntime-library"]) == 0
     assert Path(capsys.readouterr().out.strip()).name.startswith("libonnxruntime.so")
+
+
+def test_demo_does_not_import_the_benchmark_package(tmp_path):
+    # The demo runs on a plain install: its shapes are nglo_rt._shapes, not nglo_rt.bench's.
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "from nglo_rt.cli import main\n"
+        f"assert main(['demo', '--points', '600', '--out', {str(tmp_path / 'd')!r},"
+        " '--threads', '1']) == 0\n"
+        "print(sorted(m for m in sys.modules if m == 'nglo_rt.bench'"
+        " or m.startswith('nglo_rt.bench.')))\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip().splitlines()[-1] == "[]"
+    assert (tmp_path / "d.ply").is_file()
+
+
+def test_bench_shapes_is_the_runtime_shapes_module():
+    from nglo_rt import _shapes
+    from nglo_rt.bench import shapes
+
+    assert shapes is _shapes
+    assert shapes.PROCEDURAL_SHAPES is _shapes.PROCEDURAL_SHAPES

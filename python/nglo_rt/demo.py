@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from . import _picture
-from .bench import shapes
+from . import _shapes as shapes
 from .estimate import NormalEstimator
 from .fileio import PointCloud, write_cloud
 
