@@ -192,7 +192,7 @@ def test_c_api_side_rules_equal_python():
         for orient, extra, py_kw in [(0, None, {}), (2, (0, 0, -1.0), {"orient": (0, 0, -1.0)}),
                                      (3, sensor, {"viewpoint": sensor[0]})]:
             opts = _Options()
-            lib.nglo_estimate_options_init(ctypes.byref(opts))
+            lib.nglo_estimate_options_init_sized(ctypes.byref(opts), ctypes.sizeof(opts))
             opts.orient, opts.seed = orient, 5
             if orient == 2:
                 opts.direction[:] = extra
@@ -210,7 +210,7 @@ def test_c_api_side_rules_equal_python():
             np.testing.assert_array_equal(out, expected)
             assert info.side.decode() == py_info.side
         opts = _Options()
-        lib.nglo_estimate_options_init(ctypes.byref(opts))
+        lib.nglo_estimate_options_init_sized(ctypes.byref(opts), ctypes.sizeof(opts))
         opts.orient = 7
         status = lib.nglo_estimate_ex(est, pts.ctypes.data_as(ctypes.c_void_p),
                                       ctypes.c_size_t(len(pts)), ctypes.byref(opts),

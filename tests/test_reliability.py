@@ -206,7 +206,7 @@ def test_c_api_cancel_flag_stops_the_call():
         normals = np.zeros((len(pts), 3), np.float32)
         flag = ctypes.c_int(0)
         opts = _Options()
-        lib.nglo_estimate_options_init(ctypes.byref(opts))
+        lib.nglo_estimate_options_init_sized(ctypes.byref(opts), ctypes.sizeof(opts))
         assert opts.struct_size == ctypes.sizeof(_Options)
         opts.cancel = ctypes.pointer(flag)
         setter = threading.Timer(1.0, lambda: setattr(flag, "value", 1))

@@ -145,7 +145,7 @@ def test_c_api_tile_points_default_validation_and_older_struct():
                                         out.ctypes.data_as(ctypes.c_void_p), None, None)
 
         opts = _Options()
-        lib.nglo_estimate_options_init(ctypes.byref(opts))
+        lib.nglo_estimate_options_init_sized(ctypes.byref(opts), ctypes.sizeof(opts))
         assert opts.struct_size == ctypes.sizeof(_Options)
         assert opts.tile_points == DEFAULT_TILE_POINTS
         opts.tile_points = 20
@@ -174,3 +174,25 @@ def test_cli_tile_points(tmp_path, capsys):
                          "-q", *extra]) == 0
         outputs.append(out.read_bytes())
     assert outputs[0] == outputs[1] == outputs[2]  # below the limit: the cloud is estimated whole
+
+
+def test_c_api_0_1_0_init_writes_only_the_0_1_0_layout():
+    # A program built against 0.1.0 passes a struct that ends at cancel to the exported
+    # nglo_estimate_options_init: it must not be written past its end (it wrote tile_points, 8
+    # bytes beyond). The header's macro passes the caller's own size instead.
+    lib = ctypes.CDLL(str(_paths.library_dir() / "libnglo_rt.so"))
+    lib.nglo_last_error.restype = ctypes.c_char_p
+    old_size = _Options.tile_points.offset
+    buf = (ctypes.c_ubyte * ctypes.sizeof(_Options))(*([0xAB] * ctypes.sizeof(_Options)))
+    lib.nglo_estimate_options_init(buf)
+    assert bytes(buf[old_size:]) == b"\xab" * (ctypes.sizeof(_Options) - old_size)
+    opts = _Options.from_buffer(buf)
+    assert opts.struct_size == old_size and opts.orient == 0 and list(opts.direction) == [0, 0, 1]
+    # Sized: the whole current layout; a size that is no version's only sets struct_size.
+    lib.nglo_estimate_options_init_sized(buf, ctypes.c_size_t(ctypes.sizeof(_Options)))
+    assert opts.struct_size == ctypes.sizeof(_Options)
+    assert opts.tile_points == DEFAULT_TILE_POINTS
+    size = ctypes.sizeof(_Options)
+    buf2 = (ctypes.c_ubyte * size)(*([0xCD] * size))
+    lib.nglo_estimate_options_init_sized(buf2, ctypes.c_size_t(20))
+    assert _Options.from_buffer(buf2).struct_size == 20 and bytes(buf2[8:]) == b"\xcd" * (size - 8)

@@ -2,6 +2,7 @@
 #include "nglo_rt/nglo_rt.h"
 
 #include <cstddef>
+#include <cstring>
 #include <new>
 #include <stdexcept>
 #include <string>
@@ -146,13 +147,27 @@ nglo_status nglo_estimator_create(const char* model_dir, const char* onnxruntime
 
 void nglo_estimator_destroy(nglo_estimator* estimator) { delete estimator; }
 
-void nglo_estimate_options_init(nglo_estimate_options* options) {
-  if (options == nullptr) return;
-  *options = nglo_estimate_options{};
-  options->struct_size = sizeof(nglo_estimate_options);
-  options->orient = NGLO_ORIENT_AUTO;
-  options->direction[2] = 1.0;
-  options->tile_points = NGLO_DEFAULT_TILE_POINTS;
+namespace {
+// The layouts nglo_estimate_options has had: 0.1.0's ended where tile_points begins.
+constexpr size_t kOptionsWithoutTiles = offsetof(nglo_estimate_options, tile_points);
+}  // namespace
+
+void nglo_estimate_options_init_sized(nglo_estimate_options* options, size_t struct_size) {
+  if (options == nullptr || struct_size < sizeof(size_t)) return;
+  if (struct_size != sizeof(nglo_estimate_options) && struct_size != kOptionsWithoutTiles) {
+    options->struct_size = struct_size;  // unknown layout: nglo_estimate_ex refuses it
+    return;
+  }
+  nglo_estimate_options full{};
+  full.struct_size = struct_size;
+  full.orient = NGLO_ORIENT_AUTO;
+  full.direction[2] = 1.0;
+  full.tile_points = NGLO_DEFAULT_TILE_POINTS;
+  std::memcpy(options, &full, struct_size);  // only the caller's own fields
+}
+
+void(nglo_estimate_options_init)(nglo_estimate_options* options) {
+  nglo_estimate_options_init_sized(options, kOptionsWithoutTiles);
 }
 
 nglo_status nglo_estimate_ex(const nglo_estimator* estimator, const double* points, size_t n,
@@ -164,8 +179,8 @@ nglo_status nglo_estimate_ex(const nglo_estimator* estimator, const double* poin
     nglo_estimate_options_init(&defaults);
     const nglo_estimate_options& c = options ? *options : defaults;
     // The struct before tile_points was appended is accepted too (it ends where that begins).
-    constexpr size_t kWithoutTiles = offsetof(nglo_estimate_options, tile_points);
-    require(c.struct_size == sizeof(nglo_estimate_options) || c.struct_size == kWithoutTiles,
+    require(c.struct_size == sizeof(nglo_estimate_options) ||
+                c.struct_size == kOptionsWithoutTiles,
             "options.struct_size is not sizeof(nglo_estimate_options): call "
             "nglo_estimate_options_init first");
     nglo::EstimateOptions o;

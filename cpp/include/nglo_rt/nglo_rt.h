@@ -115,8 +115,16 @@ typedef struct nglo_estimate_options {
 #define NGLO_DEFAULT_TILE_POINTS 2000000
 #define NGLO_MIN_TILE_POINTS 10000
 
-/* Fills *options with the defaults (always call it first: later versions may add fields). */
-NGLO_API void nglo_estimate_options_init(nglo_estimate_options* options);
+/* Fills the first struct_size bytes of *options with the defaults and sets options->struct_size
+ * (always call it first: later versions may add fields). Call it through the macro below, which
+ * passes the size of the struct the caller was compiled with; a size that is no version's
+ * layout only sets struct_size, which nglo_estimate_ex then refuses. */
+NGLO_API void nglo_estimate_options_init_sized(nglo_estimate_options* options, size_t struct_size);
+#define nglo_estimate_options_init(options) \
+  nglo_estimate_options_init_sized((options), sizeof *(options))
+/* The 0.1.0 entry point, kept for programs built against it: it fills the 0.1.0 layout only
+ * (up to cancel), so an older, shorter struct is never written past its end. */
+NGLO_API void(nglo_estimate_options_init)(nglo_estimate_options* options);
 
 /* What the side rule decided for one call. */
 typedef struct nglo_estimate_info {
