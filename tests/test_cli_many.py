@@ -153,3 +153,57 @@ def test_dask_missing_is_one_clear_line(inputs, tmp_path, monkeypatch, capsys):
     assert run(*inputs, "-o", tmp_path / "o", "--dask") == 1
     (line,) = error_lines(capsys.readouterr().err)
     assert "pip install 'nglo_rt[dask]'" in line
+
+
+TILED_N, TILE = 12_000, 10_000  # above the smallest tile limit: 2 tiles
+
+
+@pytest.fixture(scope="module")
+def big_input(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("tiled") / "big.npy"
+    fileio.write_cloud(path, fileio.PointCloud(cloud(7, TILED_N)))
+    return path
+
+
+def tiles_notes(notes) -> list[str]:
+    return [n for n in notes if n.startswith("tiles: ")]
+
+
+def test_tile_points_reaches_each_file(big_input, inputs, tmp_path, capsys):
+    out = tmp_path / "o"
+    results = batch.estimate_files([big_input, inputs[0]], out, num_threads=1, seed=SEED,
+                                   refine=False, tile_points=TILE)
+    assert all(r.ok for r in results)
+    (note,) = tiles_notes(results[0].notes)
+    assert note.startswith("tiles: estimated in 2 spatial tiles")
+    assert tiles_notes(results[1].notes) == []  # at most TILE points: estimated whole
+    api = nglo_rt.estimate(fileio.read_cloud(big_input).points, refine=False, num_threads=1,
+                           seed=SEED, tile_points=TILE)
+    np.testing.assert_array_equal(normals_of(out / big_input.name), api)
+    untiled = batch.estimate_files([big_input], tmp_path / "u", num_threads=1, seed=SEED,
+                                   refine=False, tile_points=0)
+    assert untiled[0].ok and tiles_notes(untiled[0].notes) == []
+    # the command line: --tile-points with several inputs, as the same files
+    assert run(big_input, inputs[0], "-o", tmp_path / "c", "--no-refine", "--threads", 1,
+               "--seed", SEED, "--tile-points", TILE) == 0
+    err = capsys.readouterr().err
+    assert f"nglo-rt: {big_input}: tiles: estimated in 2 spatial tiles" in err
+    for name in (big_input.name, inputs[0].name):
+        assert (tmp_path / "c" / name).read_bytes() == (out / name).read_bytes()
+
+
+@pytest.mark.parametrize("value, error", [(500, ValueError), (-1, ValueError), (True, TypeError),
+                                          (1.5e4, TypeError)])
+def test_bad_tile_points_fail_before_any_file(inputs, tmp_path, value, error):
+    with pytest.raises(error, match="tile_points"):
+        batch.estimate_files(inputs, tmp_path / "o", tile_points=value)
+    assert not (tmp_path / "o").exists()
+    with pytest.raises(TypeError):
+        batch.estimate_files(inputs, tmp_path / "o", None, 0, True, "auto", None, None, False,
+                             False, TILE)  # keyword-only
+
+
+def test_cli_bad_tile_points_with_several_inputs_is_a_usage_error(inputs, tmp_path, capsys):
+    assert run(*inputs, "-o", tmp_path / "o", "--tile-points", 500) == 2
+    assert "--tile-points" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()

@@ -18,7 +18,8 @@ distributed = pytest.importorskip("distributed")
 import nglo_rt  # noqa: E402
 from nglo_rt import batch, fileio  # noqa: E402
 from nglo_rt import dask as nglo_dask  # noqa: E402
-from test_cli_many import N, SEED, error_lines, normals_of, run, write_inputs  # noqa: E402
+from test_cli_many import (N, SEED, TILE, TILED_N, cloud, error_lines, normals_of, run,  # noqa: E402
+                           tiles_notes, write_inputs)
 
 
 @pytest.fixture(scope="module")
@@ -149,3 +150,20 @@ def test_cli_dask_local_cluster(inputs, serial, tmp_path, capsys):
     assert error_lines(err) == [] and "2 of 2 files written" in err
     for p in inputs[:2]:
         assert (out / p.name).read_bytes() == (serial / p.name).read_bytes()
+
+
+def test_tile_points_travels_to_the_workers(client, inputs, tmp_path):
+    big = tmp_path / "in" / "big.npy"
+    big.parent.mkdir()
+    fileio.write_cloud(big, fileio.PointCloud(cloud(7, TILED_N)))
+    paths = [big, inputs[0]]
+    serial = batch.estimate_files(paths, tmp_path / "serial", num_threads=1, seed=SEED,
+                                  refine=False, tile_points=TILE)
+    results = nglo_dask.estimate_files(paths, tmp_path / "out", client=client, num_threads=1,
+                                       seed=SEED, refine=False, tile_points=TILE)
+    assert [tiles_notes(r.notes) != [] for r in results] == [True, False]
+    assert [r.notes for r in results] == [r.notes for r in serial]
+    same_as_serial(results, tmp_path / "serial")
+    with pytest.raises(ValueError, match="tile_points"):  # before any task
+        nglo_dask.estimate_files(paths, tmp_path / "bad", client=client, tile_points=20)
+    assert not (tmp_path / "bad").exists()

@@ -21,8 +21,8 @@ from pathlib import Path
 from typing import Any
 
 from . import fileio
-from ._validate import as_bool, as_count, resolve_threads
-from .estimate import MAX_SEED
+from ._validate import as_bool, as_count, as_tile_points, resolve_threads
+from .estimate import DEFAULT_TILE_POINTS, MAX_SEED, MIN_TILE_POINTS
 
 __all__ = ["FileResult", "estimate_files"]
 
@@ -52,7 +52,7 @@ class FileResult:
 
 def options(*, num_threads: int | None = 1, seed: int = 0, refine: bool = True,
             orient: Any = "auto", viewpoint: Any = None, sensor_dims: Any = None,
-            confidence: bool = False, ascii: bool = False) -> dict:
+            confidence: bool = False, ascii: bool = False, tile_points: int | None = None) -> dict:
     """The per-file options as the command line's parsed arguments hold them (a plain dict, so it
     travels to Dask workers); raises ValueError/TypeError naming a bad option."""
     threads = None if num_threads is None else resolve_threads(num_threads)
@@ -82,7 +82,10 @@ def options(*, num_threads: int | None = 1, seed: int = 0, refine: bool = True,
         sensor_dims = tuple(n.strip() for n in names)
     return {"threads": threads, "seed": as_count(seed, "seed", low=0, high=MAX_SEED),
             "refine": refine, "orient": orient, "viewpoint": viewpoint,
-            "sensor_dims": sensor_dims, "confidence": confidence, "ascii": as_bool(ascii, "ascii")}
+            "sensor_dims": sensor_dims, "confidence": confidence, "ascii": as_bool(ascii, "ascii"),
+            # None: the estimator's default limit (DEFAULT_TILE_POINTS), as for one input
+            "tile_points": None if tile_points is None
+            else as_tile_points(tile_points, DEFAULT_TILE_POINTS, MIN_TILE_POINTS)}
 
 
 def _three(value: Any, name: str) -> tuple[float, float, float]:
@@ -201,7 +204,7 @@ def run_file(path: str, output: str, opts: dict, cache: dict | None = None) -> F
 def estimate_files(paths: Iterable[str | os.PathLike], out_dir: str | os.PathLike, *,
                    num_threads: int | None = None, seed: int = 0, refine: bool = True,
                    orient: Any = "auto", viewpoint: Any = None, sensor_dims: Any = None,
-                   confidence: bool = False, ascii: bool = False,
+                   confidence: bool = False, ascii: bool = False, tile_points: int | None = None,
                    on_result: Callable[[FileResult], None] | None = None) -> list[FileResult]:
     """Estimate every file of ``paths`` in turn, in this process, into ``out_dir``.
 
@@ -223,6 +226,9 @@ def estimate_files(paths: Iterable[str | os.PathLike], out_dir: str | os.PathLik
         Also write GVO's per-point ``confidence`` (float32 in [0, 1]).
     ascii : bool
         ASCII rather than binary PLY.
+    tile_points : int, optional
+        Clouds of more points are estimated in spatial tiles, as for :func:`nglo_rt.estimate`
+        (``None``: 2,000,000; ``0``: never tile; otherwise at least 10,000).
     on_result : callable, optional
         Called with each :class:`FileResult` as soon as its file is done.
 
@@ -234,7 +240,7 @@ def estimate_files(paths: Iterable[str | os.PathLike], out_dir: str | os.PathLik
     """
     opts = options(num_threads=num_threads, seed=seed, refine=refine, orient=orient,
                    viewpoint=viewpoint, sensor_dims=sensor_dims, confidence=confidence,
-                   ascii=ascii)
+                   ascii=ascii, tile_points=tile_points)
     jobs, refused = plan(paths, out_dir)
     results = {r.path: r for r in refused}
     for r in refused:
@@ -285,7 +291,8 @@ def cli_run(args: argparse.Namespace, progress) -> int:
 
     common = dict(seed=args.seed, refine=args.refine, orient=args.orient,
                   viewpoint=args.viewpoint, sensor_dims=args.sensor_dims,
-                  confidence=args.confidence, ascii=args.ascii, on_result=report)
+                  confidence=args.confidence, ascii=args.ascii, tile_points=args.tile_points,
+                  on_result=report)
     if args.dask is None:
         results = estimate_files(args.input, args.output, num_threads=args.threads, **common)
     else:

@@ -311,6 +311,9 @@ def _run(args: argparse.Namespace, progress: Progress,
     with progress.stage(f"estimating normals ({mode})"):
         normals, confidence, info = _estimate(args, cloud.points, side, estimator)
     progress.note(_side_note(info, args), topic="orientation")
+    if info.tiles > 1:
+        progress.note(f"estimated in {info.tiles} spatial tiles (the largest {info.largest_tile} "
+                      f"points with its overlap margin; --tile-points)", topic="tiles")
 
     # New normals (and confidence) replace any the input had, then the other attributes follow.
     replaced = {"nx", "ny", "nz"} | ({"confidence"} if confidence is not None else set())
@@ -364,10 +367,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         many = len(args.input) > 1 or args.dask is not None or args.workers is not None
         if many:  # several inputs into a directory: nglo_rt.batch
             from . import batch
-
-            if args.tile_points is not None:
-                parser.error("--tile-points applies to a single input (several inputs and "
-                             "--dask use the default limit)")
 
             batch.check_cli_args(args, parser.error)
         else:

@@ -72,7 +72,7 @@ def estimate_files(paths: Iterable[str | os.PathLike], out_dir: str | os.PathLik
                    client: Any = None, n_workers: int | None = None, num_threads: int = 1,
                    seed: int = 0, refine: bool = True, orient: Any = "auto",
                    viewpoint: Any = None, sensor_dims: Any = None, confidence: bool = False,
-                   ascii: bool = False,
+                   ascii: bool = False, tile_points: int | None = None,
                    on_result: Callable[[FileResult], None] | None = None) -> list[FileResult]:
     """Estimate every file of ``paths`` as a task on a Dask cluster, into ``out_dir``.
 
@@ -103,6 +103,10 @@ def estimate_files(paths: Iterable[str | os.PathLike], out_dir: str | os.PathLik
         Also write GVO's per-point ``confidence`` (float32 in [0, 1]).
     ascii : bool
         ASCII rather than binary PLY.
+    tile_points : int, optional
+        Clouds of more points are estimated in spatial tiles (one task per file, its tiles one
+        after another), as for :func:`nglo_rt.estimate` (``None``: 2,000,000; ``0``: never
+        tile; otherwise at least 10,000).
     on_result : callable, optional
         Called in this process with each :class:`FileResult` as soon as its file is done.
 
@@ -122,7 +126,7 @@ def estimate_files(paths: Iterable[str | os.PathLike], out_dir: str | os.PathLik
         raise TypeError("num_threads must be given explicitly on Dask (threads per task), got None")
     opts = batch.options(num_threads=num_threads, seed=seed, refine=refine, orient=orient,
                          viewpoint=viewpoint, sensor_dims=sensor_dims, confidence=confidence,
-                         ascii=ascii)
+                         ascii=ascii, tile_points=tile_points)
     threads = opts["threads"]
     if n_workers is not None:
         if client is not None:
