@@ -110,3 +110,15 @@ def test_two_layers_are_not_one_view():
     _, info = nglo_rt.estimate(np.vstack([top, bottom]), refine=False, num_threads=2,
                                return_info=True)
     assert info.side != "view"
+
+
+def test_tiled_single_view_faces_its_sensor():
+    # Cut into tiles, the view's layers are checked on the whole-cloud sample; the tiles' sides
+    # agree first, then every normal facing away from the view direction turns.
+    sensor = (-2.0, -2.0, 3.0)
+    pts, truth = _range_view(sensor, res=220)
+    normals, info = nglo_rt.estimate(pts, refine=False, num_threads=2, return_info=True,
+                                     tile_points=10_000)
+    assert info.tiles >= 2 and info.side == "view"
+    facing = np.sum(normals * (np.asarray(sensor) - pts), axis=1) > 0
+    assert facing.mean() >= 0.995

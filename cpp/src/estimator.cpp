@@ -301,6 +301,13 @@ EstimateInfo Estimator::Impl::estimate_tiled(const double* points, std::size_t n
   info.tiles_turned = double(turned) / double(n);
   info.sheet_turned = sheets ? double(sheet_turned) / double(tile_points_total) : 0.0;
   detail::apply_tiled_side_rule(points, n, o, normals, info);
+  if (info.side == SideRule::Bulge) {  // a single view? its layers, seen in the sample
+    std::vector<double> xs(3 * ns);
+    for (std::size_t j = 0; j < ns; ++j)
+      for (int d = 0; d < 3; ++d) xs[3 * j + d] = points[3 * std::size_t(sample[j]) + d];
+    const KnnIndex layers(detail::scaled_to_unit_extent(xs.data(), ns).data(), ns);
+    detail::face_single_view(layers, threads, normals, n, info);
+  }
   info.ngl.seconds = ngl_seconds;
   info.seconds.side = clock.lap();
   return info;

@@ -89,25 +89,6 @@ void face_bulge(const double* points, std::size_t n, const std::vector<std::uint
       for (int d = 0; d < 3; ++d) normals[3 * i + d] = -normals[3 * i + d];
 }
 
-// A single view (single_view.hpp) seen along the mean of its normals, which the bulge rule has
-// turned towards the viewer: every normal facing away from that direction by more than kGrazing
-// is turned round (the sensor's rays spread around the mean direction, so normals near grazing
-// keep the field's side).
-void face_single_view(const KnnIndex& index, int threads, float* normals, EstimateInfo& info) {
-  const std::size_t n = index.size();
-  double mean[3] = {0, 0, 0};
-  for (std::size_t i = 0; i < n; ++i)
-    for (int d = 0; d < 3; ++d) mean[d] += normals[3 * i + d];
-  const double len = std::sqrt(mean[0] * mean[0] + mean[1] * mean[1] + mean[2] * mean[2]);
-  if (!(len >= kViewLike * double(n))) return;
-  const double dir[3] = {mean[0] / len, mean[1] / len, mean[2] / len};
-  if (two_layer_share(index, threads, dir) > kSingleViewLayers) return;
-  info.side = SideRule::View;
-  info.turned = face_targets(n, [&dir](std::size_t, double* t) {
-    for (int d = 0; d < 3; ++d) t[d] = dir[d];
-  }, normals);
-}
-
 std::vector<std::uint32_t> consistent_sheets(const KnnIndex& index, int threads, float* normals,
                                              EstimateInfo& info) {
   std::size_t turned = 0;
@@ -117,6 +98,21 @@ std::vector<std::uint32_t> consistent_sheets(const KnnIndex& index, int threads,
 }
 
 }  // namespace
+
+void face_single_view(const KnnIndex& layers, int threads, float* normals, std::size_t n,
+                      EstimateInfo& info) {
+  double mean[3] = {0, 0, 0};
+  for (std::size_t i = 0; i < n; ++i)
+    for (int d = 0; d < 3; ++d) mean[d] += normals[3 * i + d];
+  const double len = std::sqrt(mean[0] * mean[0] + mean[1] * mean[1] + mean[2] * mean[2]);
+  if (!(len >= kViewLike * double(n))) return;
+  const double dir[3] = {mean[0] / len, mean[1] / len, mean[2] / len};
+  if (two_layer_share(layers, threads, dir) > kSingleViewLayers) return;
+  info.side = SideRule::View;
+  info.turned = face_targets(n, [&dir](std::size_t, double* t) {
+    for (int d = 0; d < 3; ++d) t[d] = dir[d];
+  }, normals);
+}
 
 void apply_side_rule(const double* points, std::size_t n, const KnnIndex& index, int threads,
                      const EstimateOptions& options, float* normals, EstimateInfo& info) {
@@ -161,7 +157,7 @@ void apply_side_rule(const double* points, std::size_t n, const KnnIndex& index,
   } else {
     info.side = SideRule::Bulge;
     face_bulge(points, n, part, normals);
-    face_single_view(index, threads, normals, info);
+    face_single_view(index, threads, normals, n, info);
   }
 }
 

@@ -21,6 +21,14 @@ namespace nglo::detail {
 void apply_side_rule(const double* points, std::size_t n, const KnnIndex& index, int threads,
                      const EstimateOptions& options, float* normals, EstimateInfo& info);
 
+// After the bulge rule (info.side == Bulge): when the cloud is a single view along the mean of its
+// n normals (single_view.hpp; `layers` indexes the cloud's points or a uniform sample of them,
+// any scale), each normal facing away from that direction by more than kGrazing is turned round
+// (the sensor's rays spread around the mean direction, so normals near grazing keep the field's
+// side), and info.side becomes View. Otherwise nothing changes.
+void face_single_view(const KnnIndex& layers, int threads, float* normals, std::size_t n,
+                      EstimateInfo& info);
+
 // A cloud encloses an inside when at least this share of the ray-parity check's rays decide.
 // Closed benchmark and training clouds decide 63-100 % of their rays; open sheets, single range
 // views and their occlusion holes well under half (views of complex shapes about 10-25 %, where

@@ -46,7 +46,8 @@ std::vector<signed char> reconcile_tiles(const TilePlan& plan, const TileAgreeme
 // sheets already made consistent where the rule asks for it, estimator.cpp): the rules of
 // apply_side_rule (orient.hpp, the same constants) without the sheet pass, with info.closed and
 // info.parity_checked from the whole-cloud sample. The bulge rule treats the cloud as one part
-// (turned as a whole if it bulges the other way), and the single-view rule is not applied.
+// (turned as a whole if it bulges the other way); the single-view rule follows in estimator.cpp
+// (its layer test on the whole-cloud sample).
 // Needs O(1) memory beyond the normals.
 void apply_tiled_side_rule(const double* points, std::size_t n, const EstimateOptions& options,
                            float* normals, EstimateInfo& info);
