@@ -21,7 +21,7 @@ from typing import TextIO
 
 import numpy as np
 
-from . import fileio
+from . import _stream, fileio
 from .estimate import NormalEstimator
 from .orient import EstimateInfo
 
@@ -206,6 +206,10 @@ def _sensor_positions(cloud: fileio.PointCloud, names: Sequence[str], path: str)
         raise fileio.CloudFileError(f"{path}: --sensor-dims: no per-point attribute "
                                     f"{missing[0]!r}; the attributes are: {have}")
     sensors = np.column_stack([np.asarray(cloud.attributes[n], dtype=np.float64) for n in names])
+    return _finite_sensors(sensors, path)
+
+
+def _finite_sensors(sensors: np.ndarray, path: str) -> np.ndarray:
     bad = np.flatnonzero(~np.isfinite(sensors).all(axis=1))
     if bad.size:
         raise fileio.CloudFileError(f"{path}: --sensor-dims: {bad.size} point(s) have a NaN or "
@@ -213,8 +217,10 @@ def _sensor_positions(cloud: fileio.PointCloud, names: Sequence[str], path: str)
     return sensors
 
 
-def _side(args: argparse.Namespace, cloud: fileio.PointCloud) -> dict:
+def _side(args: argparse.Namespace, cloud: fileio.PointCloud | _stream.Streamed) -> dict:
     """The estimator's ``orient`` or ``viewpoint`` keyword for the command line's options."""
+    if args.sensor_dims is not None and isinstance(cloud, _stream.Streamed):
+        return {"viewpoint": _finite_sensors(cloud.sensors, args.input)}
     if args.sensor_dims is not None:
         return {"viewpoint": _sensor_positions(cloud, args.sensor_dims, args.input)}
     if args.viewpoint is not None:
@@ -295,8 +301,17 @@ def _run(args: argparse.Namespace, progress: Progress,
     if args.ascii and fileio.format_of(args.output) != "ply":
         progress.note("--ascii only applies to .ply output; ignored")
 
+    new_names = ["nx", "ny", "nz"] + (["confidence"] if args.confidence else [])
     with progress.stage(f"reading {args.input}") as details:
-        cloud = fileio.read_cloud(args.input)
+        # Streamed where the formats allow: only x y z (and the sensor attributes) are read now,
+        # the other records when the output is written (docs/cli.md, "Large files").
+        cloud = _stream.open_streamed(args.input, args.output, new_names, args.sensor_dims,
+                                      ascii=args.ascii)
+        if cloud is None:
+            cloud = fileio.read_cloud(args.input)
+            names = list(cloud.attributes)
+        else:
+            names = cloud.attribute_names
         details.append(f"{len(cloud.points)} points")
     for note in cloud.notes:
         progress.note(note)
@@ -317,17 +332,20 @@ def _run(args: argparse.Namespace, progress: Progress,
 
     # New normals (and confidence) replace any the input had, then the other attributes follow.
     replaced = {"nx", "ny", "nz"} | ({"confidence"} if confidence is not None else set())
-    if {"nx", "ny", "nz"} & cloud.attributes.keys():
+    if {"nx", "ny", "nz"} & set(names):
         progress.note("the input's normals (nx ny nz) are replaced")
     attributes = {"nx": normals[:, 0], "ny": normals[:, 1], "nz": normals[:, 2]}
     if confidence is not None:
         attributes["confidence"] = np.asarray(confidence, dtype=np.float32)
-    attributes.update((k, v) for k, v in cloud.attributes.items() if k not in replaced)
-    out = fileio.PointCloud(cloud.points, attributes, cloud.coord_dtype, las=cloud.las)
 
     with progress.stage(f"writing {args.output}"):
         try:
-            notes = fileio.write_cloud(args.output, out, ascii=args.ascii)
+            if isinstance(cloud, _stream.Streamed):  # the input's other records, chunk by chunk
+                notes = cloud.write(args.output, attributes)
+            else:
+                attributes.update((k, v) for k, v in cloud.attributes.items() if k not in replaced)
+                out = fileio.PointCloud(cloud.points, attributes, cloud.coord_dtype, las=cloud.las)
+                notes = fileio.write_cloud(args.output, out, ascii=args.ascii)
         except OSError as exc:  # e.g. a full disk; the old output, if any, is left as it was
             raise fileio.CloudFileError(
                 f"{args.output}: cannot write ({exc.strerror or exc})") from None

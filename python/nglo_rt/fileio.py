@@ -17,7 +17,7 @@ import tokenize
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import Any, BinaryIO, Callable
 
 import numpy as np
 
@@ -148,20 +148,35 @@ def write_cloud(path: str | os.PathLike, cloud: PointCloud, *, ascii: bool = Fal
     its permission bits. ``ascii`` selects ASCII rather than binary little-endian PLY.
     """
     fmt = format_of(path)
+
+    def body(f: BinaryIO, path: Path) -> list[str]:
+        if fmt == "ply":
+            return _write_ply(f, cloud, ascii)
+        if fmt == "xyz":
+            return _write_text(f, cloud, "," if path.suffix.lower() == ".csv" else " ")
+        if fmt == "npy":
+            return _write_npy(f, cloud)
+        return _write_las(f, cloud, path)
+
+    notes = write_atomically(path, body)
+    if fmt != "las":
+        notes += _las_losses(cloud, Path(path))
+    return notes
+
+
+def write_atomically(path: str | os.PathLike,
+                     body: Callable[[BinaryIO, Path], list[str]]) -> list[str]:
+    """Run ``body(file, path)`` on a temporary file in the target's directory, then flush it to
+    disk and rename it over the target (write_cloud's rules: a symbolic link written through, a
+    write-protected file refused, the permission bits kept); on any failure the temporary file
+    is removed and an existing target is left as it was. Returns ``body``'s notes."""
     path = Path(path)
     target = _write_target(path)
     mode = stat.S_IMODE(target.stat().st_mode) if target.exists() else _default_mode()
     fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as f:
-            if fmt == "ply":
-                notes = _write_ply(f, cloud, ascii)
-            elif fmt == "xyz":
-                notes = _write_text(f, cloud, "," if path.suffix.lower() == ".csv" else " ")
-            elif fmt == "npy":
-                notes = _write_npy(f, cloud)
-            else:
-                notes = _write_las(f, cloud, path)
+            notes = body(f, path)
             f.flush()
             os.fsync(f.fileno())
         os.chmod(tmp, mode)  # mkstemp makes the file 0600
@@ -170,8 +185,6 @@ def write_cloud(path: str | os.PathLike, cloud: PointCloud, *, ascii: bool = Fal
         with contextlib.suppress(OSError):
             os.unlink(tmp)
         raise
-    if fmt != "las":
-        notes += _las_losses(cloud, path)
     return notes
 
 
@@ -506,11 +519,20 @@ def _ply_code(dtype: np.dtype) -> str:
 
 
 def _write_ply(f: BinaryIO, cloud: PointCloud, ascii: bool) -> list[str]:
+    _write_ply_part(f, cloud, len(cloud.points), True, ascii)
+    return []
+
+
+def _write_ply_part(f: BinaryIO, cloud: PointCloud, count: int, header: bool,
+                    ascii: bool = False) -> None:
+    """Rows of a PLY file of ``count`` vertices, after its header when ``header`` (the streamed
+    writer gives the cloud a chunk at a time, with the same columns each time)."""
     columns = [(n, a.astype(_ply_code(a.dtype))) for n, a in _columns(cloud)]
-    header = ["ply", f"format {'ascii' if ascii else 'binary_little_endian'} 1.0",
-              "comment written by nglo-rt", f"element vertex {len(cloud.points)}"]
-    header += [f"property {_PLY_NAMES[_ply_code(a.dtype)]} {n}" for n, a in columns]
-    f.write(("\n".join(header) + "\nend_header\n").encode("ascii"))
+    if header:
+        lines = ["ply", f"format {'ascii' if ascii else 'binary_little_endian'} 1.0",
+                 "comment written by nglo-rt", f"element vertex {count}"]
+        lines += [f"property {_PLY_NAMES[_ply_code(a.dtype)]} {n}" for n, a in columns]
+        f.write(("\n".join(lines) + "\nend_header\n").encode("ascii"))
     if ascii:
         _write_rows(f, columns, " ")
     else:
@@ -518,7 +540,6 @@ def _write_ply(f: BinaryIO, cloud: PointCloud, ascii: bool) -> list[str]:
         for n, a in columns:
             records[n] = a
         f.write(records.tobytes())
-    return []
 
 
 # ---------------------------------------------------------------------------------------- NPY
@@ -574,6 +595,18 @@ def _write_npy(f: BinaryIO, cloud: PointCloud) -> list[str]:
     # a full disk would not say "No space left on device".
     np.save(_Writer(f), np.column_stack([a.astype(dtype) for _, a in columns]), allow_pickle=False)
     return []
+
+
+def _write_npy_part(f: BinaryIO, cloud: PointCloud, count: int, header: bool) -> None:
+    """Rows of the .npy file _write_npy writes for a cloud of ``count`` points, after its header
+    when ``header`` (the streamed writer gives the cloud a chunk at a time)."""
+    columns = _columns(cloud)
+    dtype = np.result_type(np.float32, *[a.dtype for _, a in columns])
+    if header:  # np.save's header (version 1.0: it always fits)
+        np.lib.format.write_array_header_1_0(f, {
+            "descr": np.lib.format.dtype_to_descr(dtype), "fortran_order": False,
+            "shape": (count, len(columns))})
+    f.write(np.column_stack([a.astype(dtype) for _, a in columns]).tobytes())
 
 
 # ---------------------------------------------------------------------------------------- LAS
@@ -803,12 +836,69 @@ def _write_las(f: BinaryIO, cloud: PointCloud, path: Path) -> list[str]:
                                 for n, v in extras])
             for name, values in extras:
                 las[name] = values.astype(_las_type(values.dtype))
-        las.write(f, do_compress=path.suffix.lower() == ".laz")
+        write_las_records(laspy, f, las.header, [las.points], path.suffix.lower() == ".laz")
     except OSError:
         raise
     except Exception as exc:  # e.g. an attribute name LAS cannot hold (over 32 characters)
         raise _fail(path, f"cannot write LAS ({_first_line(exc)})") from None
     return notes
+
+
+def write_las_records(laspy: Any, f: BinaryIO, header: Any, chunks: Any, compress: bool) -> None:
+    """What ``LasData.write`` does (a LasWriter, the points, then a LAS 1.4 file's EVLRs), the
+    point records given a chunk at a time, and with the ExtraBytes VLR's minimum and maximum
+    of each extra dimension (where its options mark them as kept) over every point: laspy's
+    writer records those of the first point of each chunk for a dimension of one value."""
+    with laspy.LasWriter(f, header, do_compress=compress, closefd=False) as writer:
+        ranges = _ExtraBytesRanges(writer.header)
+        for records in chunks:
+            writer.write_points(records)
+            ranges.add(records)
+        ranges.store()
+        if header.version.minor >= 4 and header.evlrs is not None:
+            writer.write_evlrs(header.evlrs)
+
+
+class _ExtraBytesRanges:
+    """The minimum and maximum raw value of each extra dimension over the chunks written."""
+
+    def __init__(self, header: Any):
+        self.found = []  # (struct, name, no_data, min, max)
+        for vlr in header.vlrs.get("ExtraBytesVlr"):
+            for eb in vlr.extra_bytes_structs:
+                if eb.data_type != 0 and (eb.min_is_relevant() or eb.max_is_relevant()):
+                    self.found.append([eb, eb.format_name(), eb.no_data, None, None])
+
+    def add(self, records: Any) -> None:
+        for item in self.found:
+            eb, name, no_data = item[:3]
+            try:
+                values = np.asarray(records.array[name])
+            except (ValueError, KeyError):
+                continue
+            values = values.reshape(len(values), -1)
+            for i in range(values.shape[1]):
+                col = values[:, i]
+                if no_data is not None:
+                    col = col[col != no_data[i]]
+                if col.size == 0:
+                    continue
+                low, high = col.min(), col.max()
+                if item[3] is None:
+                    item[3], item[4] = [None] * values.shape[1], [None] * values.shape[1]
+                item[3][i] = low if item[3][i] is None else min(item[3][i], low)
+                item[4][i] = high if item[4][i] is None else max(item[4][i], high)
+
+    def store(self) -> None:
+        for eb, _, _, lows, highs in self.found:
+            if lows is None:
+                continue  # laspy's values stay
+            for raw, found in ((eb._raw_min(), lows), (eb._raw_max(), highs)):
+                if raw is None:
+                    continue
+                for i, v in enumerate(found[: len(raw)]):
+                    if v is not None:
+                        raw[i] = v
 
 
 def _las_like_input(laspy: Any, meta: dict) -> Any:
