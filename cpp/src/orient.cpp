@@ -55,23 +55,24 @@ double vertical_share(const float* normals, std::size_t n) {
 // cap's centroid c. A smaller part (cut off by occlusion) is often too flat, or concave (the
 // inside of an ear), to show a bulge of its own; when the largest part looks like one view (its
 // mean normal is at least kViewLike long), the others face that mean normal, as everything a
-// single sensor sees does; otherwise each faces its own bulge.
-void face_bulge(const double* points, std::size_t n, const std::vector<std::uint32_t>& part,
+// single sensor sees does; otherwise each faces its own bulge. An empty `part_of` is one part.
+void face_bulge(const double* points, std::size_t n, const std::vector<std::uint32_t>& part_of,
                 float* normals) {
-  std::uint32_t parts = 0;
-  for (std::uint32_t p : part) parts = std::max(parts, p + 1);
+  auto part = [&part_of](std::size_t i) { return part_of.empty() ? 0u : part_of[i]; };
+  std::uint32_t parts = 1;
+  for (std::uint32_t p : part_of) parts = std::max(parts, p + 1);
   std::vector<double> centre(3 * parts, 0.0), bulge(parts, 0.0), mean(3 * parts, 0.0);
   std::vector<std::size_t> count(parts, 0);
   for (std::size_t i = 0; i < n; ++i) {
-    ++count[part[i]];
-    for (int d = 0; d < 3; ++d) centre[3 * part[i] + d] += points[3 * i + d];
+    ++count[part(i)];
+    for (int d = 0; d < 3; ++d) centre[3 * part(i) + d] += points[3 * i + d];
   }
   for (std::uint32_t p = 0; p < parts; ++p)
     for (int d = 0; d < 3; ++d) centre[3 * p + d] /= double(count[p]);
   for (std::size_t i = 0; i < n; ++i)
     for (int d = 0; d < 3; ++d) {
-      bulge[part[i]] += normals[3 * i + d] * (points[3 * i + d] - centre[3 * part[i] + d]);
-      mean[3 * part[i] + d] += normals[3 * i + d] / double(count[part[i]]);
+      bulge[part(i)] += normals[3 * i + d] * (points[3 * i + d] - centre[3 * part(i) + d]);
+      mean[3 * part(i) + d] += normals[3 * i + d] / double(count[part(i)]);
     }
   const auto main = static_cast<std::uint32_t>(
       std::max_element(count.begin(), count.end()) - count.begin());
@@ -85,7 +86,7 @@ void face_bulge(const double* points, std::size_t n, const std::vector<std::uint
     side[p] = p == main ? s_main : view_like ? towards_main : bulge[p];
   }
   for (std::size_t i = 0; i < n; ++i)
-    if (side[part[i]] < 0)
+    if (side[part(i)] < 0)
       for (int d = 0; d < 3; ++d) normals[3 * i + d] = -normals[3 * i + d];
 }
 
@@ -114,10 +115,17 @@ void face_single_view(const KnnIndex& layers, int threads, float* normals, std::
   }, normals);
 }
 
-void apply_side_rule(const double* points, std::size_t n, const KnnIndex& index, int threads,
-                     const EstimateOptions& options, float* normals, EstimateInfo& info) {
+namespace {
+
+// The side rules; `index` null for a tiled cloud (no whole-cloud index: no sheet pass, whose work
+// each tile did, and the bulge of the cloud as one part).
+void side_rule(const double* points, std::size_t n, const KnnIndex* index, int threads,
+               const EstimateOptions& options, float* normals, EstimateInfo& info) {
   info.vertical_share = vertical_share(normals, n);
   info.turned = 0;
+  auto sheets = [&] {
+    return index ? consistent_sheets(*index, threads, normals, info) : std::vector<std::uint32_t>();
+  };
   switch (options.orient) {
     case Orient::Outward:
       info.side = SideRule::Outward;
@@ -125,7 +133,7 @@ void apply_side_rule(const double* points, std::size_t n, const KnnIndex& index,
     case Orient::Direction: {
       const double* v = options.direction;
       info.side = SideRule::Direction;
-      consistent_sheets(index, threads, normals, info);
+      sheets();
       info.turned = face_targets(n, [v](std::size_t, double* t) {
         for (int d = 0; d < 3; ++d) t[d] = v[d];
       }, normals);
@@ -135,7 +143,7 @@ void apply_side_rule(const double* points, std::size_t n, const KnnIndex& index,
       const double* s = options.viewpoints;
       const std::size_t stride = options.viewpoint_count == 1 ? 0 : 3;
       info.side = SideRule::Viewpoint;
-      consistent_sheets(index, threads, normals, info);
+      sheets();
       info.turned = face_targets(n, [&](std::size_t i, double* t) {
         for (int d = 0; d < 3; ++d) t[d] = s[stride * i + d] - points[3 * i + d];
       }, normals);
@@ -148,7 +156,7 @@ void apply_side_rule(const double* points, std::size_t n, const KnnIndex& index,
     info.side = SideRule::Outward;
     return;
   }
-  const std::vector<std::uint32_t> part = consistent_sheets(index, threads, normals, info);
+  const std::vector<std::uint32_t> part = sheets();
   if (info.vertical_share >= kTerrainShare) {
     info.side = SideRule::Up;
     info.turned = face_targets(n, [](std::size_t, double* t) {
@@ -157,8 +165,20 @@ void apply_side_rule(const double* points, std::size_t n, const KnnIndex& index,
   } else {
     info.side = SideRule::Bulge;
     face_bulge(points, n, part, normals);
-    face_single_view(index, threads, normals, n, info);
+    if (index) face_single_view(*index, threads, normals, n, info);
   }
+}
+
+}  // namespace
+
+void apply_side_rule(const double* points, std::size_t n, const KnnIndex& index, int threads,
+                     const EstimateOptions& options, float* normals, EstimateInfo& info) {
+  side_rule(points, n, &index, threads, options, normals, info);
+}
+
+void apply_tiled_side_rule(const double* points, std::size_t n, const EstimateOptions& options,
+                           float* normals, EstimateInfo& info) {
+  side_rule(points, n, nullptr, 1, options, normals, info);
 }
 
 }  // namespace nglo::detail

@@ -21,6 +21,16 @@ namespace nglo::detail {
 void apply_side_rule(const double* points, std::size_t n, const KnnIndex& index, int threads,
                      const EstimateOptions& options, float* normals, EstimateInfo& info);
 
+// The side rule of a tiled cloud, on the whole cloud once its tiles' sides agree (each tile's
+// sheets already made consistent where the rule asks for it, estimator.cpp): the rules of
+// apply_side_rule (the same constants) without the sheet pass, with info.closed and
+// info.parity_checked from the whole-cloud sample. The bulge rule treats the cloud as one part
+// (turned as a whole if it bulges the other way); the single-view rule follows in estimator.cpp
+// (its layer test on the whole-cloud sample).
+// Needs O(1) memory beyond the normals.
+void apply_tiled_side_rule(const double* points, std::size_t n, const EstimateOptions& options,
+                           float* normals, EstimateInfo& info);
+
 // After the bulge rule (info.side == Bulge): when the cloud is a single view along the mean of its
 // n normals (single_view.hpp; `layers` indexes the cloud's points or a uniform sample of them,
 // any scale), each normal facing away from that direction by more than kGrazing is turned round

@@ -6,40 +6,9 @@
 #include <queue>
 #include <tuple>
 
-#include "orient.hpp"
-
 namespace nglo::detail {
 
 namespace {
-
-void turn_all(float* normals, std::size_t n) {
-  for (std::size_t i = 0; i < 3 * n; ++i) normals[i] = -normals[i];
-}
-
-// As orient.cpp's rule: the whole field turns if most normals face away from target(i); then
-// each normal facing away by more than `tolerance` (a cosine) is turned on its own.
-template <class Target>
-double face_targets(std::size_t n, Target&& target, float* normals, double tolerance) {
-  auto cosine = [&](std::size_t i) {
-    double t[3];
-    target(i, t);
-    const double len = std::sqrt(t[0] * t[0] + t[1] * t[1] + t[2] * t[2]);
-    if (!(len > 0) || !std::isfinite(len)) return 0.0;
-    const float* v = normals + 3 * i;
-    return (v[0] * t[0] + v[1] * t[1] + v[2] * t[2]) / len;
-  };
-  double sum = 0;
-  for (std::size_t i = 0; i < n; ++i) sum += cosine(i);
-  if (sum < 0) turn_all(normals, n);
-  std::size_t turned = 0;
-  for (std::size_t i = 0; i < n; ++i) {
-    if (cosine(i) >= -tolerance) continue;
-    float* v = normals + 3 * i;
-    for (int d = 0; d < 3; ++d) v[d] = -v[d];
-    ++turned;
-  }
-  return double(turned) / double(n);
-}
 
 std::uint64_t splitmix64(std::uint64_t x) {
   x += 0x9e3779b97f4a7c15ULL;
@@ -160,58 +129,6 @@ std::vector<signed char> reconcile_tiles(const TilePlan& plan, const TileAgreeme
     }
   }
   return sign;
-}
-
-void apply_tiled_side_rule(const double* points, std::size_t n, const EstimateOptions& options,
-                           float* normals, EstimateInfo& info) {
-  constexpr double kCos30 = 0.8660254037844386;
-  std::size_t vertical = 0;
-  for (std::size_t i = 0; i < n; ++i) vertical += std::fabs(normals[3 * i + 2]) >= kCos30;
-  info.vertical_share = double(vertical) / double(n);
-  info.turned = 0;
-  switch (options.orient) {
-    case Orient::Outward:
-      info.side = SideRule::Outward;
-      return;
-    case Orient::Direction: {
-      const double* v = options.direction;
-      info.side = SideRule::Direction;
-      info.turned = face_targets(n, [v](std::size_t, double* t) {
-        for (int d = 0; d < 3; ++d) t[d] = v[d];
-      }, normals, kGrazing);
-      return;
-    }
-    case Orient::Viewpoint: {
-      const double* s = options.viewpoints;
-      const std::size_t stride = options.viewpoint_count == 1 ? 0 : 3;
-      info.side = SideRule::Viewpoint;
-      info.turned = face_targets(n, [&](std::size_t i, double* t) {
-        for (int d = 0; d < 3; ++d) t[d] = s[stride * i + d] - points[3 * i + d];
-      }, normals, kGrazing);
-      return;
-    }
-    case Orient::Auto:
-      break;
-  }
-  if (info.closed || !info.parity_checked) {  // an inside, or too noisy to tell: outward
-    info.side = SideRule::Outward;
-    return;
-  }
-  if (info.vertical_share >= kTerrainShare) {
-    info.side = SideRule::Up;
-    info.turned = face_targets(n, [](std::size_t, double* t) {
-      t[0] = 0, t[1] = 0, t[2] = 1;
-    }, normals, kClearlyDown);
-    return;
-  }
-  info.side = SideRule::Bulge;  // the side the cloud bulges to: n . (p - c) > 0 on the whole
-  double c[3] = {0, 0, 0}, bulge = 0;
-  for (std::size_t i = 0; i < n; ++i)
-    for (int d = 0; d < 3; ++d) c[d] += points[3 * i + d];
-  for (int d = 0; d < 3; ++d) c[d] /= double(n);
-  for (std::size_t i = 0; i < n; ++i)
-    for (int d = 0; d < 3; ++d) bulge += normals[3 * i + d] * (points[3 * i + d] - c[d]);
-  if (bulge < 0) turn_all(normals, n);
 }
 
 std::uint64_t tile_seed(std::uint64_t seed, std::uint64_t k) {

@@ -42,16 +42,6 @@ using TileAgreement = std::map<std::pair<std::uint32_t, std::uint32_t>, double>;
 std::vector<signed char> reconcile_tiles(const TilePlan& plan, const TileAgreement& agreement,
                                          std::vector<std::uint32_t>& component);
 
-// The side rule of a tiled cloud, on the whole cloud once its tiles' sides agree (each tile's
-// sheets already made consistent where the rule asks for it, estimator.cpp): the rules of
-// apply_side_rule (orient.hpp, the same constants) without the sheet pass, with info.closed and
-// info.parity_checked from the whole-cloud sample. The bulge rule treats the cloud as one part
-// (turned as a whole if it bulges the other way); the single-view rule follows in estimator.cpp
-// (its layer test on the whole-cloud sample).
-// Needs O(1) memory beyond the normals.
-void apply_tiled_side_rule(const double* points, std::size_t n, const EstimateOptions& options,
-                           float* normals, EstimateInfo& info);
-
 // A seed for each tile's fit (k = 1, 2, ...) and for the whole-cloud sample (k = 0), from the
 // call's seed.
 std::uint64_t tile_seed(std::uint64_t seed, std::uint64_t k);
