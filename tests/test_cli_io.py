@@ -173,6 +173,28 @@ def test_binary_ply_keeps_attributes_and_drops_faces(tmp_path, fake, capsys):
     assert sorted(os.listdir(tmp_path)) == ["in.ply", "out.ply"]
 
 
+@pytest.mark.parametrize("fmt", ["binary_little_endian", "ascii"])
+def test_ply_comments_and_obj_info_are_kept(tmp_path, fake, capsys, fmt):
+    # The PLY writer used to drop the input's comment and obj_info lines without a word.
+    cols = sphere_columns()
+    write_ply(tmp_path / "in.ply", cols, fmt=fmt)
+    raw = (tmp_path / "in.ply").read_bytes().replace(
+        b"comment test cloud\n", b"comment test cloud\nobj_info scanner 7, 0.1 mm\ncomment  two  spaces\n")
+    (tmp_path / "in.ply").write_bytes(raw)
+    assert run(tmp_path / "in.ply", "-o", tmp_path / "out.ply") == 0
+    header = ply_header(tmp_path / "out.ply")
+    kept = [line for line in header if line.split()[:1] in (["comment"], ["obj_info"])]
+    assert kept == ["comment test cloud", "obj_info scanner 7, 0.1 mm", "comment  two  spaces",
+                    "comment written by nglo-rt"]
+    # written again by nglo-rt: its own comment is not repeated
+    assert run(tmp_path / "out.ply", "-o", tmp_path / "again.ply") == 0
+    assert [line for line in ply_header(tmp_path / "again.ply")
+            if line.split()[:1] in (["comment"], ["obj_info"])] == kept
+    capsys.readouterr()
+    assert run(tmp_path / "in.ply", "-o", tmp_path / "out.npy") == 0
+    assert "3 PLY comment/obj_info line(s) are not kept in .npy output" in capsys.readouterr().err
+
+
 def test_ascii_ply_in_and_out_keeps_float32_coordinates(tmp_path, fake):
     cols = sphere_columns("f4")
     write_ply(tmp_path / "in.ply", cols, fmt="ascii", faces=FACES)

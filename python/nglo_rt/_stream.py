@@ -194,7 +194,7 @@ def _write_las(laspy: Any, path: Path, header: Any, unkept: list[str], f: Binary
 
 def _open_ply(path: Path, new_names: list[str], sensor_dims) -> Streamed | None:
     with open(path, "rb") as f:
-        fmt, elements, _ = fileio._read_ply_header(f, path)
+        fmt, elements, _, comments = fileio._read_ply_header(f, path)
         start = f.tell()
         size = os.fstat(f.fileno()).st_size
     endian = fileio._PLY_ENDIAN[fmt]
@@ -247,7 +247,8 @@ def _open_ply(path: Path, new_names: list[str], sensor_dims) -> Streamed | None:
             pts = np.column_stack([cols[c].astype(np.float64) for c in "xyz"])
             attributes = {k: v[lo:hi] for k, v in new.items()}
             attributes.update((k, cols[k]) for k in attr_names if k not in new)
-            fileio._write_ply_part(f, PointCloud(pts, attributes, coord), count, lo == 0)
+            fileio._write_ply_part(f, PointCloud(pts, attributes, coord, comments=comments),
+                                   count, lo == 0)
         return []
 
     return Streamed(path, points, attr_names, sensor, notes, write)

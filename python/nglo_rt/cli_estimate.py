@@ -344,7 +344,8 @@ def _run(args: argparse.Namespace, progress: Progress,
                 notes = cloud.write(args.output, attributes)
             else:
                 attributes.update((k, v) for k, v in cloud.attributes.items() if k not in replaced)
-                out = fileio.PointCloud(cloud.points, attributes, cloud.coord_dtype, las=cloud.las)
+                out = fileio.PointCloud(cloud.points, attributes, cloud.coord_dtype, las=cloud.las,
+                                        comments=cloud.comments)
                 notes = fileio.write_cloud(args.output, out, ascii=args.ascii)
         except OSError as exc:  # e.g. a full disk; the old output, if any, is left as it was
             raise fileio.CloudFileError(

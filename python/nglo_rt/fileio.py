@@ -40,6 +40,8 @@ class PointCloud:
     coord_dtype : the dtype x, y, z had in the file (float32 is written back as float32).
     notes : what reading left out (e.g. PLY faces), to tell the user.
     las : a LAS input's point format, version, scales and offsets, reused when writing LAS.
+    comments : a PLY input's ``comment`` and ``obj_info`` header lines, in order, written again
+        into PLY output.
     """
 
     points: np.ndarray
@@ -47,6 +49,7 @@ class PointCloud:
     coord_dtype: np.dtype = field(default_factory=lambda: np.dtype(np.float64))
     notes: list[str] = field(default_factory=list)
     las: dict[str, Any] | None = None
+    comments: list[str] = field(default_factory=list)
 
 
 def _fail(path: Any, message: str) -> CloudFileError:
@@ -161,6 +164,9 @@ def write_cloud(path: str | os.PathLike, cloud: PointCloud, *, ascii: bool = Fal
     notes = write_atomically(path, body)
     if fmt != "las":
         notes += _las_losses(cloud, Path(path))
+    if fmt != "ply" and cloud.comments:
+        notes.append(f"the input's {len(cloud.comments)} PLY comment/obj_info line(s) are not "
+                     f"kept in {Path(path).suffix.lower()} output; write .ply to keep them")
     return notes
 
 
@@ -374,11 +380,12 @@ class _Element:
     props: list[tuple[str, str, str | None]] = field(default_factory=list)
 
 
-def _read_ply_header(f: BinaryIO, path: Path) -> tuple[str, list[_Element], int]:
-    """(format, elements, header line count), leaving ``f`` at the first data byte."""
+def _read_ply_header(f: BinaryIO, path: Path) -> tuple[str, list[_Element], int, list[str]]:
+    """(format, elements, header line count, comment and obj_info lines), leaving ``f`` at the
+    first data byte."""
     if f.readline(16).rstrip(b"\r\n") != b"ply":
         raise _fail(path, "not a PLY file (it does not start with 'ply')")
-    fmt, elements, lines = None, [], 1
+    fmt, elements, lines, comments = None, [], 1, []
     while True:
         raw = f.readline(4096)
         lines += 1
@@ -393,7 +400,10 @@ def _read_ply_header(f: BinaryIO, path: Path) -> tuple[str, list[_Element], int]
         key = words[0] if words else ""
         if key == "end_header":
             break
-        if key in ("", "comment", "obj_info"):
+        if key in ("comment", "obj_info"):
+            comments.append(raw.decode("ascii").rstrip("\r\n"))
+            continue
+        if key == "":
             continue
         if key == "format" and len(words) == 3 and words[1] in _PLY_ENDIAN:
             fmt = words[1]
@@ -408,7 +418,7 @@ def _read_ply_header(f: BinaryIO, path: Path) -> tuple[str, list[_Element], int]
             raise _fail(path, f"PLY header line {lines} not understood: {' '.join(words)[:60]!r}")
     if fmt is None:
         raise _fail(path, "PLY header has no format line")
-    return fmt, elements, lines
+    return fmt, elements, lines, comments
 
 
 def _skip_binary(f: BinaryIO, el: _Element, endian: str) -> None:
@@ -434,7 +444,7 @@ def _read_ply(path: Path) -> PointCloud:
     elements (faces, edges, ...) are dropped with a note.
     """
     with open(path, "rb") as f:
-        fmt, elements, header_lines = _read_ply_header(f, path)
+        fmt, elements, header_lines, comments = _read_ply_header(f, path)
         names = [el.name for el in elements]
         if "vertex" not in names:
             raise _fail(path, "PLY file has no 'vertex' element")
@@ -489,7 +499,7 @@ def _read_ply(path: Path) -> PointCloud:
     notes = [f"dropped PLY element '{el.name}' ({el.count} items): only points are written"
              for el in elements if el is not vertex]
     return PointCloud(points, columns, np.dtype(np.float32 if xtype == "f4" else np.float64),
-                      notes)
+                      notes, comments=comments)
 
 
 def _ply_values(values: np.ndarray, code: str, name: str, path: Path) -> np.ndarray:
@@ -518,6 +528,9 @@ def _ply_code(dtype: np.dtype) -> str:
     return "f4" if dtype.kind == "f" and dtype.itemsize < 4 else "f8"
 
 
+_WRITTEN_BY = "comment written by nglo-rt"
+
+
 def _write_ply(f: BinaryIO, cloud: PointCloud, ascii: bool) -> list[str]:
     _write_ply_part(f, cloud, len(cloud.points), True, ascii)
     return []
@@ -530,7 +543,10 @@ def _write_ply_part(f: BinaryIO, cloud: PointCloud, count: int, header: bool,
     columns = [(n, a.astype(_ply_code(a.dtype))) for n, a in _columns(cloud)]
     if header:
         lines = ["ply", f"format {'ascii' if ascii else 'binary_little_endian'} 1.0",
-                 "comment written by nglo-rt", f"element vertex {count}"]
+                 *cloud.comments]
+        if _WRITTEN_BY not in cloud.comments:
+            lines.append(_WRITTEN_BY)
+        lines.append(f"element vertex {count}")
         lines += [f"property {_PLY_NAMES[_ply_code(a.dtype)]} {n}" for n, a in columns]
         f.write(("\n".join(lines) + "\nend_header\n").encode("ascii"))
     if ascii:
