@@ -196,3 +196,18 @@ def test_c_api_0_1_0_init_writes_only_the_0_1_0_layout():
     buf2 = (ctypes.c_ubyte * size)(*([0xCD] * size))
     lib.nglo_estimate_options_init_sized(buf2, ctypes.c_size_t(20))
     assert _Options.from_buffer(buf2).struct_size == 20 and bytes(buf2[8:]) == b"\xcd" * (size - 8)
+
+
+def test_many_tiles_of_a_noisy_closed_shape_face_outward():
+    # With the ray check run on each tile (an open piece), rays judged through its cut faces
+    # turned patches inside-out: 1.1 % of a 500k-point noisy torus in 8 tiles. Here 8 tiles of
+    # the procedural donut at the same noise relative to the point spacing.
+    from nglo_rt.bench.shapes import PROCEDURAL_SHAPES
+
+    rng = np.random.default_rng(0)
+    pts, truth = PROCEDURAL_SHAPES["donut"].sample(80_000, rng)
+    pts = pts + rng.normal(scale=0.022, size=pts.shape)
+    normals, info = nglo_rt.estimate(pts, refine=False, num_threads=2, tile_points=10_000,
+                                     return_info=True)
+    assert info.tiles >= 8 and info.side == "outward"
+    assert np.mean(np.sum(normals * truth, axis=1) > 0) >= 0.999

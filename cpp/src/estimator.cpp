@@ -232,7 +232,10 @@ EstimateInfo Estimator::Impl::estimate_tiled(const double* points, std::size_t n
     info.seconds.index += tile_clock.lap();
     NglOptions ngl = options.ngl;
     ngl.seed = detail::tile_seed(o.seed, t + 1);
-    ngl.ray_parity = ngl.ray_parity && inside_rule;
+    // No ray check on a tile: it is an open piece of the cloud, and patches its rays judged
+    // through the cut faces came out inside-out (1.1 % of a 500k-point noisy torus in 8 tiles,
+    // none untiled). The whole-cloud sample's check still decides closed and outward.
+    ngl.ray_parity = false;
     std::vector<float> field(3 * m);
     add_seconds(ngl_seconds, detail::ngl_fit(index, ngl, threads, field.data()).seconds);
     std::vector<float> refined, tile_confidence;
