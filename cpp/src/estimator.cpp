@@ -56,24 +56,6 @@ void check_request(const double* points, std::size_t n, const EstimateOptions& o
                                 std::to_string(o.tile_points));
 }
 
-// The checks scaled_to_unit_extent makes, without its copy (a tiled cloud is scaled per tile).
-void check_cloud(const double* points, std::size_t n) {
-  double lo[3], hi[3];
-  for (int d = 0; d < 3; ++d) lo[d] = hi[d] = points[d];
-  for (std::size_t i = 0; i < 3 * n; ++i) {
-    if (!std::isfinite(points[i]))
-      throw std::invalid_argument("points contain a non-finite value at row " +
-                                  std::to_string(i / 3));
-    lo[i % 3] = std::min(lo[i % 3], points[i]);
-    hi[i % 3] = std::max(hi[i % 3], points[i]);
-  }
-  double extent = 0;
-  for (int d = 0; d < 3; ++d) extent = std::max(extent, hi[d] - lo[d]);
-  if (!std::isfinite(extent))
-    throw std::invalid_argument("points span more than the float64 range (extent overflows)");
-  if (extent == 0) throw std::invalid_argument("all points coincide: normals are undefined");
-}
-
 // Tiling: the whole-cloud sample has at most this many points (it decides whether the cloud is
 // closed and which side of each group of tiles is outward, and sets the tiles' margins).
 constexpr std::size_t kSamplePoints = 200000;
@@ -137,7 +119,9 @@ EstimateInfo Estimator::Impl::estimate_tiled(const double* points, std::size_t n
   if (n > std::size_t(UINT32_MAX))
     throw std::invalid_argument("tiled estimation takes at most 2^32 - 1 points, got " +
                                 std::to_string(n));
-  check_cloud(points, n);
+  // The checks scaled_to_unit_extent makes, without its copy (each tile is scaled on its own).
+  double lo[3], hi[3];
+  detail::checked_extent(points, n, lo, hi);
   EstimateInfo info;
   NglSeconds ngl_seconds;
   const detail::TilePlan plan = detail::plan_tiles(points, n, o.tile_points);

@@ -7,10 +7,9 @@
 
 namespace nglo::detail {
 
-std::vector<double> scaled_to_unit_extent(const double* points, std::size_t n, int* exponent) {
+double checked_extent(const double* points, std::size_t n, double lo[3], double hi[3]) {
   if (points == nullptr) throw std::invalid_argument("points is a null pointer");
   if (n == 0) throw std::invalid_argument("points is empty");
-  double lo[3], hi[3];
   for (int d = 0; d < 3; ++d) lo[d] = hi[d] = points[d];
   for (std::size_t i = 0; i < 3 * n; ++i) {
     if (!std::isfinite(points[i]))
@@ -24,6 +23,12 @@ std::vector<double> scaled_to_unit_extent(const double* points, std::size_t n, i
   if (!std::isfinite(extent))
     throw std::invalid_argument("points span more than the float64 range (extent overflows)");
   if (extent == 0) throw std::invalid_argument("all points coincide: normals are undefined");
+  return extent;
+}
+
+std::vector<double> scaled_to_unit_extent(const double* points, std::size_t n, int* exponent) {
+  double lo[3], hi[3];
+  const double extent = checked_extent(points, n, lo, hi);
   const int e = std::ilogb(extent);  // extent * 2^-e in [1, 2)
   if (exponent != nullptr) *exponent = e;
   std::vector<double> out(3 * n);

@@ -16,4 +16,8 @@ namespace nglo::detail {
 std::vector<double> scaled_to_unit_extent(const double* points, std::size_t n,
                                           int* exponent = nullptr);
 
+// The checks above without the copy: the largest bounding-box extent of the points (finite,
+// > 0), with the box in lo and hi.
+double checked_extent(const double* points, std::size_t n, double lo[3], double hi[3]);
+
 }  // namespace nglo::detail
