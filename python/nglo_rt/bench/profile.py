@@ -18,7 +18,7 @@ STAGES = [
     ("ngl_side", "NGL: outward vote and ray-parity check"),
     ("gvo_fits", "GVO: multi-scale plane fits (512-NN)"),
     ("gvo_network", "GVO: network (onnxruntime) and blend"),
-    ("side_rule", "side rule (open clouds: sheets, up, bulge)"),
+    ("side_rule", "side rule (open clouds: sheets, up, bulge, view)"),
 ]
 
 
