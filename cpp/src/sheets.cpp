@@ -4,11 +4,10 @@
 #include <cmath>
 #include <map>
 #include <numeric>
-#include <queue>
-#include <tuple>
 #include <utility>
 
 #include "disjoint_sets.hpp"
+#include "signed_tree.hpp"
 
 namespace nglo::detail {
 
@@ -55,7 +54,7 @@ std::vector<std::uint32_t> make_sheets_consistent(const KnnIndex& index, int num
   const std::vector<std::uint32_t> part = labels(part_sets, n, &parts);
 
   // Signed agreement between touching patches; an ordered map keeps the sums' order fixed.
-  std::map<std::pair<std::uint32_t, std::uint32_t>, double> weight;
+  PairWeights weight;
   std::vector<std::size_t> size(patches, 0);
   for (std::size_t i = 0; i < n; ++i) {
     ++size[patch[i]];
@@ -66,38 +65,13 @@ std::vector<std::uint32_t> make_sheets_consistent(const KnnIndex& index, int num
       weight[{key.first, key.second}] += dot(normals + 3 * i, normals + 3 * j);
     }
   }
-  std::vector<std::vector<std::pair<std::uint32_t, double>>> adjacent(patches);
-  for (const auto& [key, w] : weight) {
-    adjacent[key.first].push_back({key.second, w});
-    adjacent[key.second].push_back({key.first, w});
-  }
-
-  // Prim's maximum spanning tree from the largest patch of each part (ties: lowest label).
-  std::vector<signed char> sign(patches, 0);
+  // The maximum spanning tree from the largest patch of each part (ties: lowest label).
   std::vector<std::uint32_t> order(patches);
   std::iota(order.begin(), order.end(), 0u);
   std::stable_sort(order.begin(), order.end(),
                    [&](std::uint32_t a, std::uint32_t b) { return size[a] > size[b]; });
-  using Edge = std::tuple<double, std::uint32_t, std::uint32_t, signed char>;  // |w|, -to, from
-  for (std::uint32_t start : order) {
-    if (sign[start] != 0) continue;
-    sign[start] = 1;
-    std::priority_queue<Edge> frontier;
-    auto offer = [&](std::uint32_t from) {
-      for (const auto& [to, w] : adjacent[from])
-        if (sign[to] == 0)
-          frontier.emplace(std::fabs(w), UINT32_MAX - to, from, w < 0 ? -1 : 1);
-    };
-    offer(start);
-    while (!frontier.empty()) {
-      const auto [strength, neg_to, from, agree] = frontier.top();
-      frontier.pop();
-      const std::uint32_t to = UINT32_MAX - neg_to;
-      if (sign[to] != 0) continue;
-      sign[to] = static_cast<signed char>(sign[from] * agree);
-      offer(to);
-    }
-  }
+  const std::vector<signed char> sign =
+      spanning_tree_signs(patches, weight, order, /*skip_zero=*/false, nullptr);
   std::size_t count = 0;
   for (std::size_t i = 0; i < n; ++i) {
     if (sign[patch[i]] > 0) continue;

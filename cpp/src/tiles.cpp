@@ -3,8 +3,7 @@
 #include <algorithm>
 #include <cmath>
 #include <numeric>
-#include <queue>
-#include <tuple>
+
 
 namespace nglo::detail {
 
@@ -92,43 +91,12 @@ void tile_margin(const TilePlan& plan, const double* points, std::size_t t, doub
 std::vector<signed char> reconcile_tiles(const TilePlan& plan, const TileAgreement& agreement,
                                          std::vector<std::uint32_t>& component) {
   const std::size_t tiles = plan.count();
-  std::vector<std::vector<std::pair<std::uint32_t, double>>> adjacent(tiles);
-  for (const auto& [key, w] : agreement) {
-    adjacent[key.first].push_back({key.second, w});
-    adjacent[key.second].push_back({key.first, w});
-  }
   std::vector<std::uint32_t> order(tiles);
   std::iota(order.begin(), order.end(), 0u);
   std::stable_sort(order.begin(), order.end(), [&](std::uint32_t a, std::uint32_t b) {
     return plan.size(a) > plan.size(b);
   });
-  std::vector<signed char> sign(tiles, 0);
-  component.assign(tiles, 0);
-  std::uint32_t groups = 0;
-  using Edge = std::tuple<double, std::uint32_t, std::uint32_t, signed char>;  // |w|, -to, from
-  for (std::uint32_t start : order) {
-    if (sign[start] != 0) continue;
-    const std::uint32_t group = groups++;
-    sign[start] = 1;
-    component[start] = group;
-    std::priority_queue<Edge> frontier;
-    auto offer = [&](std::uint32_t from) {
-      for (const auto& [to, w] : adjacent[from])
-        if (sign[to] == 0 && w != 0)
-          frontier.emplace(std::fabs(w), UINT32_MAX - to, from, w < 0 ? -1 : 1);
-    };
-    offer(start);
-    while (!frontier.empty()) {
-      const auto [strength, neg_to, from, agree] = frontier.top();
-      frontier.pop();
-      const std::uint32_t to = UINT32_MAX - neg_to;
-      if (sign[to] != 0) continue;
-      sign[to] = static_cast<signed char>(sign[from] * agree);
-      component[to] = group;
-      offer(to);
-    }
-  }
-  return sign;
+  return spanning_tree_signs(tiles, agreement, order, /*skip_zero=*/true, &component);
 }
 
 std::uint64_t tile_seed(std::uint64_t seed, std::uint64_t k) {

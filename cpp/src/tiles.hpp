@@ -4,11 +4,10 @@
 
 #include <cstddef>
 #include <cstdint>
-#include <map>
-#include <utility>
 #include <vector>
 
 #include "nglo_rt/estimator.hpp"
+#include "signed_tree.hpp"
 
 namespace nglo::detail {
 
@@ -33,7 +32,7 @@ void tile_margin(const TilePlan& plan, const double* points, std::size_t t, doub
 
 // Summed n_a . n_b over the points that tiles a < b both estimated (one tile's margin, the other's
 // own points): positive when the two agree as they are. An ordered map keeps sums deterministic.
-using TileAgreement = std::map<std::pair<std::uint32_t, std::uint32_t>, double>;
+using TileAgreement = PairWeights;
 
 // A sign per tile (+1 keep, -1 turn round) from a maximum spanning tree of the tile graph
 // weighted by |agreement|, grown from the largest tile of each connected group (ties: lowest
