@@ -11,6 +11,7 @@ from scipy.spatial import cKDTree
 import nglo_rt
 from nglo_rt import _paths
 from synthetic_shapes import torus
+from c_api_structs import EstimateOptions as _Options, EstimateInfo as _Info
 
 
 def _cap(n, rng, *, radius=1.0, max_polar=np.radians(70), centre=(0.0, 0.0, 0.0)):
@@ -162,19 +163,6 @@ def test_bad_orientation_options_are_clear_errors(kwargs, match):
     pts, _ = _cap(600, np.random.default_rng(0))
     with pytest.raises(ValueError, match=match):
         nglo_rt.estimate(pts, refine=False, **kwargs)
-
-
-class _Options(ctypes.Structure):
-    _fields_ = [("struct_size", ctypes.c_size_t), ("seed", ctypes.c_uint64),
-                ("orient", ctypes.c_int), ("direction", ctypes.c_double * 3),
-                ("viewpoints", ctypes.c_void_p), ("viewpoint_count", ctypes.c_size_t),
-                ("cancel", ctypes.c_void_p),
-                ("tile_points", ctypes.c_size_t)]
-
-
-class _Info(ctypes.Structure):
-    _fields_ = [("side", ctypes.c_char_p), ("closed", ctypes.c_int),
-                ("rays_decided", ctypes.c_double), ("turned", ctypes.c_double)]
 
 
 def test_c_api_side_rules_equal_python():

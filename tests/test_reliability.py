@@ -23,6 +23,7 @@ import nglo_rt
 from nglo_rt import _paths
 from nglo_rt.gvo import MODELS_DIR, onnxruntime_library
 from synthetic_shapes import torus
+from c_api_structs import EstimateOptions as _Options
 
 estimate_module = importlib.import_module("nglo_rt.estimate")  # the module, not the function
 
@@ -178,14 +179,6 @@ def _lib():
     lib = ctypes.CDLL(str(_paths.library_dir() / "libnglo_rt.so"))
     lib.nglo_last_error.restype = ctypes.c_char_p
     return lib
-
-
-class _Options(ctypes.Structure):
-    _fields_ = [("struct_size", ctypes.c_size_t), ("seed", ctypes.c_uint64),
-                ("orient", ctypes.c_int), ("direction", ctypes.c_double * 3),
-                ("viewpoints", ctypes.c_void_p), ("viewpoint_count", ctypes.c_size_t),
-                ("cancel", ctypes.POINTER(ctypes.c_int)),
-                ("tile_points", ctypes.c_size_t)]
 
 
 def _c_estimator(lib, threads=2):

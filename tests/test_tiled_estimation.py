@@ -16,6 +16,7 @@ import nglo_rt
 from nglo_rt import _paths
 from nglo_rt.estimate import DEFAULT_TILE_POINTS, MIN_TILE_POINTS
 from synthetic_shapes import box, torus
+from c_api_structs import EstimateOptions as _Options
 
 
 def _rmse_u(normals, truth):
@@ -117,13 +118,6 @@ def test_core_refuses_a_small_tile_limit():
     with pytest.raises(ValueError, match="tile_points must be 0 \\(never tile\\) or at least 10000"):
         est.estimate(pts, seed=0, orient="auto", direction=[0, 0, 1], viewpoints=None,
                      confidence=False, tile_points=9999)
-
-
-class _Options(ctypes.Structure):
-    _fields_ = [("struct_size", ctypes.c_size_t), ("seed", ctypes.c_uint64),
-                ("orient", ctypes.c_int), ("direction", ctypes.c_double * 3),
-                ("viewpoints", ctypes.c_void_p), ("viewpoint_count", ctypes.c_size_t),
-                ("cancel", ctypes.c_void_p), ("tile_points", ctypes.c_size_t)]
 
 
 def test_c_api_tile_points_default_validation_and_older_struct():
