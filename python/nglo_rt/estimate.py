@@ -99,12 +99,8 @@ class NormalEstimator:
         [0, 1] (needs ``refine``); with ``return_info`` also an :class:`EstimateInfo`. The
         result is ``normals`` alone or a tuple ``(normals[, confidence][, info])``.
         """
-        return_confidence = as_bool(return_confidence, "return_confidence")
-        return_info = as_bool(return_info, "return_info")
-        if return_confidence and not self.refine:
-            raise ValueError("return_confidence needs refine=True (confidence comes from GVO)")
-        seed = self.seed if seed is None else as_count(seed, "seed", low=0, high=MAX_SEED)
-        tile_points = as_tile_points(tile_points, self.tile_points, MIN_TILE_POINTS)
+        return_confidence, return_info, seed, tile_points = self._checked_call(
+            return_confidence, return_info, seed, tile_points)
         pts = as_points(points, "points")
         if pts.shape[0] < self.min_points:
             hint = " (refine=False needs only 16)" if self.refine else ""
@@ -117,6 +113,17 @@ class NormalEstimator:
         out: tuple[Any, ...] = (normals,) + ((confidence,) if return_confidence else ())
         out += (EstimateInfo.from_core(info),) if return_info else ()
         return out[0] if len(out) == 1 else out
+
+    def _checked_call(self, return_confidence: Any, return_info: Any, seed: Any,
+                      tile_points: Any) -> tuple[bool, bool, int, int]:
+        """The per-call options, validated, with the estimator's defaults filled in."""
+        return_confidence = as_bool(return_confidence, "return_confidence")
+        return_info = as_bool(return_info, "return_info")
+        if return_confidence and not self.refine:
+            raise ValueError("return_confidence needs refine=True (confidence comes from GVO)")
+        seed = self.seed if seed is None else as_count(seed, "seed", low=0, high=MAX_SEED)
+        return (return_confidence, return_info, seed,
+                as_tile_points(tile_points, self.tile_points, MIN_TILE_POINTS))
 
     @overload
     def estimate_many(self, clouds: Iterable[Any], *, orient: Any = ..., viewpoint: Any = ...,
@@ -150,12 +157,8 @@ class NormalEstimator:
         of what :meth:`estimate` returns (normals, or tuples with ``return_confidence`` /
         ``return_info``). The flags, ``seed`` and ``tile_points`` are checked before the first
         cloud is estimated."""
-        return_confidence = as_bool(return_confidence, "return_confidence")
-        return_info = as_bool(return_info, "return_info")
-        if return_confidence and not self.refine:
-            raise ValueError("return_confidence needs refine=True (confidence comes from GVO)")
-        seed = self.seed if seed is None else as_count(seed, "seed", low=0, high=MAX_SEED)
-        tile_points = as_tile_points(tile_points, self.tile_points, MIN_TILE_POINTS)
+        return_confidence, return_info, seed, tile_points = self._checked_call(
+            return_confidence, return_info, seed, tile_points)
         return [self.estimate(c, orient=orient, viewpoint=viewpoint, seed=seed,
                               return_confidence=return_confidence, return_info=return_info,
                               tile_points=tile_points)
