@@ -133,6 +133,62 @@ inline void gemm_panel(const float* A, const float* B, const float* bias, float*
   for (; r < m; ++r) gemm_tile<V, 1, NV>(A, B, bias, out, r, k, n, c);
 }
 
+// Rows [r0, r1) of out = A B [+ bias], one sample at a time: the order every kernel keeps.
+inline void gemm_plain(const float* A, const float* B, const float* bias, float* out,
+                       std::size_t r0, std::size_t r1, int k, int n) {
+  for (std::size_t r = r0; r < r1; ++r) {
+    float* o = out + r * n;
+    if (bias) std::copy(bias, bias + n, o); else std::fill(o, o + n, 0.0f);
+    const float* a = A + r * k;
+    for (int j = 0; j < k; ++j) {
+      const float s = a[j];
+      const float* b = B + std::size_t(j) * n;
+      for (int c = 0; c < n; ++c) o[c] += s * b[c];
+    }
+  }
+}
+
+// out (m x N) = A (m x k) * B (k x N) [+ bias] for outputs narrower than a vector (e_0's 3
+// columns, f's 1): a vector holds one output column of L samples, whose rows go through a
+// transposed copy (a j-block x L). Each element is still the plain loop's sum, in its order and
+// unfused (mul, then add), so these give the plain loop's bits; one sample at a time, each sum
+// was a chain of dependent adds through memory (26 % of a step, measured).
+template <class V, int N>
+inline void gemm_narrow(const float* A, const float* B, const float* bias, float* out,
+                        std::size_t m, int k) {
+  constexpr int L = lanes<V>();
+  constexpr int J = 64;  // columns of A per transposed block
+  alignas(64) float T[J * L];
+  std::size_t r = 0;
+  for (; r + L <= m; r += L) {
+    V acc[N];
+    for (int c = 0; c < N; ++c) {
+      float init[L];
+      std::fill(init, init + L, bias ? bias[c] : 0.0f);  // exactly, -0 included
+      load(acc[c], init);
+    }
+    for (int j0 = 0; j0 < k; j0 += J) {
+      const int jn = std::min(J, k - j0);
+      for (int i = 0; i < L; ++i) {
+        const float* a = A + (r + i) * k + j0;
+        for (int j = 0; j < jn; ++j) T[j * L + i] = a[j];
+      }
+      for (int j = 0; j < jn; ++j) {
+        V a;
+        load(a, T + j * L);
+        const float* b = B + std::size_t(j0 + j) * N;
+        for (int c = 0; c < N; ++c) acc[c] = acc[c] + a * b[c];
+      }
+    }
+    for (int c = 0; c < N; ++c) {
+      float column[L];
+      store(column, acc[c]);
+      for (int i = 0; i < L; ++i) out[(r + i) * N + c] = column[i];
+    }
+  }
+  gemm_plain(A, B, bias, out, r, m, k, N);
+}
+
 // out (m x n) = A (m x k) * B (k x n) [+ bias].
 template <class V, int R, int NV>
 inline void gemm_rows_with(const float* A, const float* B, const float* bias, float* out,
@@ -144,16 +200,9 @@ inline void gemm_rows_with(const float* A, const float* B, const float* bias, fl
     for (; c < n; c += L) gemm_panel<V, R, 1>(A, B, bias, out, m, k, n, c);
     return;
   }
-  for (std::size_t r = 0; r < m; ++r) {
-    float* o = out + r * n;
-    if (bias) std::copy(bias, bias + n, o); else std::fill(o, o + n, 0.0f);
-    const float* a = A + r * k;
-    for (int j = 0; j < k; ++j) {
-      const float s = a[j];
-      const float* b = B + std::size_t(j) * n;
-      for (int c = 0; c < n; ++c) o[c] += s * b[c];
-    }
-  }
+  if (n == 1) return gemm_narrow<V, 1>(A, B, bias, out, m, k);
+  if (n == 3) return gemm_narrow<V, 3>(A, B, bias, out, m, k);
+  gemm_plain(A, B, bias, out, 0, m, k, n);
 }
 
 // G rows [i, i+R) x columns [c, c + NV lanes) += S^T A over all m samples.
@@ -185,6 +234,36 @@ inline void outer_panel(const float* S, const float* A, float* G, std::size_t m,
   for (; i < n; ++i) outer_tile<V, 1, NV>(S, A, G, m, n, k, i, c);
 }
 
+// G rows [i, i + NV lanes) += S^T A for G narrower than a vector (k columns, the input layer's
+// 3): a vector runs down a column of G, so the m-sample sums go on in the plain loop's order and
+// unfused, and give its bits (a row at a time, they were chains of adds through memory).
+template <class V, int NV>
+inline void outer_narrow(const float* S, const float* A, float* G, std::size_t m, int n, int k,
+                         int i) {
+  constexpr int L = lanes<V>();
+  for (int c = 0; c < k; ++c) {
+    V acc[NV];
+    float column[L];
+    for (int v = 0; v < NV; ++v) {
+      for (int a = 0; a < L; ++a) column[a] = G[std::size_t(i + L * v + a) * k + c];
+      load(acc[v], column);
+    }
+    for (std::size_t r = 0; r < m; ++r) {
+      const float s = A[r * k + c];
+      const float* row = S + r * n + i;
+      for (int v = 0; v < NV; ++v) {
+        V sv;
+        load(sv, row + L * v);
+        acc[v] = acc[v] + sv * s;
+      }
+    }
+    for (int v = 0; v < NV; ++v) {
+      store(column, acc[v]);
+      for (int a = 0; a < L; ++a) G[std::size_t(i + L * v + a) * k + c] = column[a];
+    }
+  }
+}
+
 // G (n x k) += S^T (n x m) * A (m x k).
 template <class V, int R, int NV>
 inline void accumulate_outer_with(const float* S, const float* A, float* G, std::size_t m, int n,
@@ -194,6 +273,12 @@ inline void accumulate_outer_with(const float* S, const float* A, float* G, std:
     int c = 0;
     for (; c + NV * L <= k; c += NV * L) outer_panel<V, R, NV>(S, A, G, m, n, k, c);
     for (; c < k; c += L) outer_panel<V, R, 1>(S, A, G, m, n, k, c);
+    return;
+  }
+  if (n % L == 0) {
+    int i = 0;
+    for (; i + NV * L <= n; i += NV * L) outer_narrow<V, NV>(S, A, G, m, n, k, i);
+    for (; i < n; i += L) outer_narrow<V, 1>(S, A, G, m, n, k, i);
     return;
   }
   for (std::size_t r = 0; r < m; ++r) {
@@ -207,46 +292,129 @@ inline void accumulate_outer_with(const float* S, const float* A, float* G, std:
   }
 }
 
+// The elementwise loops of a step, written plainly: exact operations, so every vector width
+// the compiler picks gives the same bits. Compiled inside each kernel set below (flatten), they
+// run at its width instead of the baseline's 4 lanes.
+
+// z = max(z, 0) (the ReLU).
+inline void relu_rows(float* z, std::size_t count) {
+  for (std::size_t i = 0; i < count; ++i) z[i] = std::max(z[i], 0.0f);
+}
+
+// out = in where a > 0, else 0 (the ReLU's derivative). Both loads are unconditional, so the
+// compiler emits compares and selects for any vector unit; a branch per element mispredicts
+// half the time (measured: 16 % of NGL's fit time in a baseline x86-64 build).
+inline void relu_mask_rows(const float* a, const float* in, float* out, std::size_t count) {
+  for (std::size_t i = 0; i < count; ++i) {
+    const float x = in[i];
+    out[i] = a[i] > 0.0f ? x : 0.0f;
+  }
+}
+
+// g (n) += the m rows of x (m x n), in row order.
+inline void add_rows_plain(const float* x, float* g, std::size_t m, std::size_t n) {
+  for (std::size_t r = 0; r < m; ++r) {
+    const float* row = x + r * n;
+    for (std::size_t c = 0; c < n; ++c) g[c] += row[c];
+  }
+}
+
+// Adam (b1 0.9, b2 0.999, eps 1e-8) in float64, D doubles at a time (the square root has no
+// generic vector form; the compiler keeps std::sqrt scalar for errno). IEEE arithmetic, division
+// and square root are exact to the element, so every width gives the plain loop's bits.
+typedef double VecD2 __attribute__((vector_size(16)));
+typedef double VecD4 __attribute__((vector_size(32)));
+typedef double VecD8 __attribute__((vector_size(64)));
+#ifdef NGLO_RT_X86_KERNELS
+inline void vsqrt(VecD2& x) { x = (VecD2)_mm_sqrt_pd((__m128d)x); }
+__attribute__((target("avx2"))) inline void vsqrt(VecD4& x) {
+  x = (VecD4)_mm256_sqrt_pd((__m256d)x);
+}
+__attribute__((target("avx512f"))) inline void vsqrt(VecD8& x) {
+  x = (VecD8)_mm512_maskz_sqrt_pd(0xff, (__m512d)x);  // (no undefined source lanes)
+}
+#endif
+
+inline void adam_element(float* params, const float* grad, double* m, double* v, std::size_t i,
+                         double lr, double c1, double c2) {
+  const double b1 = 0.9, b2 = 0.999, eps = 1e-8;
+  m[i] = b1 * m[i] + (1 - b1) * grad[i];
+  v[i] = b2 * v[i] + (1 - b2) * double(grad[i]) * grad[i];
+  params[i] -= static_cast<float>(lr * (m[i] / c1) / (std::sqrt(v[i] / c2) + eps));
+}
+
+template <class VD>
+inline void adam_with(float* params, const float* grad, double* m, double* v, std::size_t n,
+                      double lr, double c1, double c2) {
+  std::size_t i = 0;
+#ifdef NGLO_RT_X86_KERNELS
+  constexpr int D = int(sizeof(VD) / sizeof(double));
+  typedef float VF __attribute__((vector_size(D * sizeof(float))));
+  const double b1 = 0.9, b2 = 0.999, eps = 1e-8;
+  for (; i + D <= n; i += D) {
+    VF gf, pf;
+    VD mv, vv;
+    std::memcpy(&gf, grad + i, sizeof gf);
+    std::memcpy(&pf, params + i, sizeof pf);
+    std::memcpy(&mv, m + i, sizeof mv);
+    std::memcpy(&vv, v + i, sizeof vv);
+    const VD g = __builtin_convertvector(gf, VD);
+    mv = b1 * mv + (1 - b1) * g;
+    vv = b2 * vv + (1 - b2) * g * g;
+    VD root = vv / c2;
+    vsqrt(root);
+    const VD step = lr * (mv / c1) / (root + eps);
+    pf -= __builtin_convertvector(step, VF);
+    std::memcpy(m + i, &mv, sizeof mv);
+    std::memcpy(v + i, &vv, sizeof vv);
+    std::memcpy(params + i, &pf, sizeof pf);
+  }
+#endif
+  for (; i < n; ++i) adam_element(params, grad, m, v, i, lr, c1, c2);
+}
+
 // One kernel set per instruction set, each compiled for it (flatten: the templates above are
 // inlined, so they take the set's registers and instructions) and picked once at run time from
 // the CPU, so a portable build runs them as fast as a -march=native one. Tiles fill the
 // register file without spilling: 4 x 4 zmm (32 registers), 4 x 2 ymm and 4 x 2 xmm (16).
-using GemmFn = void (*)(const float*, const float*, const float*, float*, std::size_t, int, int);
-using OuterFn = void (*)(const float*, const float*, float*, std::size_t, int, int);
 struct KernelSet {
-  GemmFn gemm;
-  OuterFn outer;
+  void (*gemm)(const float*, const float*, const float*, float*, std::size_t, int, int);
+  void (*outer)(const float*, const float*, float*, std::size_t, int, int);
+  void (*relu)(float*, std::size_t);
+  void (*mask)(const float*, const float*, float*, std::size_t);
+  void (*add_rows)(const float*, float*, std::size_t, std::size_t);
+  void (*adam)(float*, const float*, double*, double*, std::size_t, double, double, double);
 };
 
-__attribute__((flatten)) void gemm_baseline(const float* A, const float* B, const float* bias,
-                                            float* out, std::size_t m, int k, int n) {
-  gemm_rows_with<Vec4, 4, 2>(A, B, bias, out, m, k, n);
-}
-__attribute__((flatten)) void outer_baseline(const float* S, const float* A, float* G,
-                                             std::size_t m, int n, int k) {
-  accumulate_outer_with<Vec4, 4, 2>(S, A, G, m, n, k);
-}
+#define NGLO_RT_KERNEL_SET(NAME, ATTR, V, NV, VD)                                              \
+  ATTR void NAME##_gemm(const float* A, const float* B, const float* bias, float* out,        \
+                        std::size_t m, int k, int n) {                                        \
+    gemm_rows_with<V, 4, NV>(A, B, bias, out, m, k, n);                                       \
+  }                                                                                           \
+  ATTR void NAME##_outer(const float* S, const float* A, float* G, std::size_t m, int n,      \
+                         int k) {                                                             \
+    accumulate_outer_with<V, 4, NV>(S, A, G, m, n, k);                                        \
+  }                                                                                           \
+  ATTR void NAME##_relu(float* z, std::size_t count) { relu_rows(z, count); }                 \
+  ATTR void NAME##_mask(const float* a, const float* in, float* out, std::size_t count) {     \
+    relu_mask_rows(a, in, out, count);                                                        \
+  }                                                                                           \
+  ATTR void NAME##_add_rows(const float* x, float* g, std::size_t m, std::size_t n) {         \
+    add_rows_plain(x, g, m, n);                                                               \
+  }                                                                                           \
+  ATTR void NAME##_adam(float* p, const float* g, double* m, double* v, std::size_t n,        \
+                        double lr, double c1, double c2) {                                    \
+    adam_with<VD>(p, g, m, v, n, lr, c1, c2);                                                 \
+  }                                                                                           \
+  constexpr KernelSet NAME##_set{NAME##_gemm, NAME##_outer,    NAME##_relu,                   \
+                                 NAME##_mask, NAME##_add_rows, NAME##_adam};
 
+NGLO_RT_KERNEL_SET(baseline, __attribute__((flatten)), Vec4, 2, VecD2)
 #ifdef NGLO_RT_X86_KERNELS
-__attribute__((target("avx2,fma"), flatten)) void gemm_avx2(const float* A, const float* B,
-                                                            const float* bias, float* out,
-                                                            std::size_t m, int k, int n) {
-  gemm_rows_with<Vec8, 4, 2>(A, B, bias, out, m, k, n);
-}
-__attribute__((target("avx2,fma"), flatten)) void outer_avx2(const float* S, const float* A,
-                                                             float* G, std::size_t m, int n,
-                                                             int k) {
-  accumulate_outer_with<Vec8, 4, 2>(S, A, G, m, n, k);
-}
-__attribute__((target("avx512f,avx2,fma"), flatten)) void gemm_avx512(
-    const float* A, const float* B, const float* bias, float* out, std::size_t m, int k, int n) {
-  gemm_rows_with<Vec16, 4, 4>(A, B, bias, out, m, k, n);
-}
-__attribute__((target("avx512f,avx2,fma"), flatten)) void outer_avx512(
-    const float* S, const float* A, float* G, std::size_t m, int n, int k) {
-  accumulate_outer_with<Vec16, 4, 4>(S, A, G, m, n, k);
-}
+NGLO_RT_KERNEL_SET(avx2, __attribute__((target("avx2,fma"), flatten)), Vec8, 2, VecD4)
+NGLO_RT_KERNEL_SET(avx512, __attribute__((target("avx512f,avx2,fma"), flatten)), Vec16, 4, VecD8)
 #endif
+#undef NGLO_RT_KERNEL_SET
 
 // The best set the CPU runs; NGLO_RT_KERNELS=baseline|avx2|avx512 caps it (tests, comparisons).
 KernelSet pick_kernels() {
@@ -261,10 +429,10 @@ KernelSet pick_kernels() {
     if (std::strcmp(cap, "avx2") == 0) level = std::min(level, 1);
   }
 #ifdef NGLO_RT_X86_KERNELS
-  if (level == 2) return {gemm_avx512, outer_avx512};
-  if (level == 1) return {gemm_avx2, outer_avx2};
+  if (level == 2) return avx512_set;
+  if (level == 1) return avx2_set;
 #endif
-  return {gemm_baseline, outer_baseline};
+  return baseline_set;
 }
 
 const KernelSet& kernels() {
@@ -281,14 +449,8 @@ void accumulate_outer(const float* S, const float* A, float* G, std::size_t m, i
   kernels().outer(S, A, G, m, n, k);
 }
 
-// out = in where a > 0, else 0 (the ReLU's derivative). Both loads are unconditional, so the
-// compiler emits compares and selects for any vector unit; a branch per element mispredicts
-// half the time (measured: 16 % of NGL's fit time in a baseline x86-64 build).
 void relu_mask(const float* a, const float* in, float* out, std::size_t count) {
-  for (std::size_t i = 0; i < count; ++i) {
-    const float x = in[i];
-    out[i] = a[i] > 0.0f ? x : 0.0f;
-  }
+  kernels().mask(a, in, out, count);
 }
 
 }  // namespace
@@ -320,17 +482,11 @@ void MlpWorkspace::forward(const float* params, const MlpTransposed& t, const fl
     const int in = L_.in_dim(l), out = L_.out_dim(l);
     float* z = a_[l + 1].data();
     gemm_rows(a_[l].data(), t.wt[l].data(), params + L_.b_offset[l], z, m, in, out);
-    for (std::size_t i = 0; i < m * out; ++i) z[i] = std::max(z[i], 0.0f);
+    kernels().relu(z, m * out);
   }
-  const int H = L_.width;
-  const float* w = params + L_.w_offset[L_.depth];
-  const float b = params[L_.b_offset[L_.depth]];
-  for (std::size_t r = 0; r < m; ++r) {
-    const float* a = a_[L_.depth].data() + r * H;
-    float acc = b;
-    for (int c = 0; c < H; ++c) acc += w[c] * a[c];
-    f_[r] = acc;
-  }
+  // f = a_depth w_out + b (w_out: 1 x H, i.e. an H x 1 matrix)
+  gemm_rows(a_[L_.depth].data(), params + L_.w_offset[L_.depth], params + L_.b_offset[L_.depth],
+            f_.data(), m, L_.width, 1);
 }
 
 void MlpWorkspace::input_gradient(const float* params, std::size_t m) {
@@ -402,9 +558,7 @@ double MlpWorkspace::loss_gradient(const float* params, const MlpTransposed& t, 
       const float* a = a_[l].data();
       relu_mask(a, sbar_.data(), eb.data(), m * H);
     }
-    float* gw_out = grad + L_.w_offset[D];
-    for (std::size_t r = 0; r < m; ++r)
-      for (int c = 0; c < H; ++c) gw_out[c] += eb[r * H + c];
+    kernels().add_rows(eb.data(), grad + L_.w_offset[D], m, H);
   }
 
   // Ordinary backpropagation of F through the forward pass.
@@ -427,14 +581,21 @@ double MlpWorkspace::loss_gradient(const float* params, const MlpTransposed& t, 
       relu_mask(a, abar_.data(), zbar_.data(), m * H);
       const int in = L_.in_dim(l - 1);
       accumulate_outer(zbar_.data(), a_[l - 1].data(), grad + L_.w_offset[l - 1], m, H, in);
-      float* gb = grad + L_.b_offset[l - 1];
-      for (std::size_t r = 0; r < m; ++r)
-        for (int c = 0; c < H; ++c) gb[c] += zbar_[r * H + c];
+      kernels().add_rows(zbar_.data(), grad + L_.b_offset[l - 1], m, H);
       if (l > 1)  // abar_{l-1} = zbar W_{l-1}
         gemm_rows(zbar_.data(), params + L_.w_offset[l - 1], nullptr, abar_.data(), m, H, in);
     }
   }
   return loss * scale;
+}
+
+void add_rows(const float* x, float* g, std::size_t m, std::size_t n) {
+  kernels().add_rows(x, g, m, n);
+}
+
+void adam_update(float* params, const float* grad, double* m, double* v, std::size_t n, double lr,
+                 double c1, double c2) {
+  kernels().adam(params, grad, m, v, n, lr, c1, c2);
 }
 
 }  // namespace detail

@@ -49,4 +49,12 @@ class MlpWorkspace {
   std::vector<float> ebar_, sbar_, abar_, zbar_, F_;
 };
 
+// g (n) += the m rows of x (m x n), added in row order (the per-chunk gradients' fixed-order sum).
+void add_rows(const float* x, float* g, std::size_t m, std::size_t n);
+
+// Adam's update (b1 0.9, b2 0.999, eps 1e-8; c1, c2 this step's bias corrections) of n parameters
+// with moments m and v, at the CPU's vector width: the same bits on every kernel set.
+void adam_update(float* params, const float* grad, double* m, double* v, std::size_t n, double lr,
+                 double c1, double c2);
+
 }  // namespace nglo::detail

@@ -96,13 +96,8 @@ class Adam {
   explicit Adam(std::size_t n) : m_(n, 0.0), v_(n, 0.0) {}
   void step(float* params, const float* grad, double lr) {
     ++t_;
-    const double b1 = 0.9, b2 = 0.999, eps = 1e-8;
-    const double c1 = 1.0 - std::pow(b1, t_), c2 = 1.0 - std::pow(b2, t_);
-    for (std::size_t i = 0; i < m_.size(); ++i) {
-      m_[i] = b1 * m_[i] + (1 - b1) * grad[i];
-      v_[i] = b2 * v_[i] + (1 - b2) * double(grad[i]) * grad[i];
-      params[i] -= static_cast<float>(lr * (m_[i] / c1) / (std::sqrt(v_[i] / c2) + eps));
-    }
+    const double c1 = 1.0 - std::pow(0.9, t_), c2 = 1.0 - std::pow(0.999, t_);
+    detail::adam_update(params, grad, m_.data(), v_.data(), m_.size(), lr, c1, c2);
   }
 
  private:
@@ -311,11 +306,9 @@ NglReport ngl_fit(const KnnIndex& index, const NglOptions& o, int threads, float
     });
     std::fill(grad.begin(), grad.end(), 0.0f);
     double loss = 0;
-    for (std::size_t c = 0; c < chunks; ++c) {  // fixed order: same sums for any thread count
-      loss += chunk_loss[c];
-      const float* g = &chunk_grad[c * layout.total];
-      for (std::size_t i = 0; i < layout.total; ++i) grad[i] += g[i];
-    }
+    for (std::size_t c = 0; c < chunks; ++c) loss += chunk_loss[c];
+    // fixed order: same sums for any thread count
+    detail::add_rows(chunk_grad.data(), grad.data(), chunks, layout.total);
     if (step < static_cast<int>(tail)) report.first_loss += loss / double(tail);
     if (step >= o.steps - static_cast<int>(tail)) report.last_loss += loss / double(tail);
     const double progress = double(step) / double(std::max(1, o.steps - 1));
