@@ -68,6 +68,7 @@ add_library(nglo_rt SHARED
   src/scales.cpp
   src/sheets.cpp
   src/tiles.cpp
+  src/tiled.cpp
   src/gvo.cpp
   src/ort_runtime.cpp
 )
@@ -118,7 +119,7 @@ install(TARGETS nglo_rt EXPORT nglo_rtTargets
   RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
 install(FILES include/nglo_rt/nglo_rt.h include/nglo_rt/export.h include/nglo_rt/knn.hpp include/nglo_rt/pca.hpp
               include/nglo_rt/ngl.hpp include/nglo_rt/scales.hpp include/nglo_rt/estimator.hpp
-              include/nglo_rt/cancel.hpp
+              include/nglo_rt/cancel.hpp include/nglo_rt/tiled.hpp
               ${CMAKE_CURRENT_BINARY_DIR}/generated/nglo_rt/version.hpp
         DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/nglo_rt)
 install(EXPORT nglo_rtTargets NAMESPACE nglo_rt:: DESTINATION ${NGLO_RT_CMAKE_DIR})

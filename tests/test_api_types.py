@@ -130,7 +130,7 @@ SOURCE = pathlib.Path(__file__).resolve().parents[1] / "python"
 @pytest.mark.skipif(not (SOURCE / "nglo_rt" / "_core.pyi").is_file(), reason="no source tree")
 def test_mypy_accepts_the_public_modules_with_their_stubs(tmp_path):
     # The overload implementations, and what they use of the compiled core's stubs (_core.pyi).
-    files = [f"nglo_rt/{name}" for name in ("__init__.py", "estimate.py", "knn.py")]
+    files = [f"nglo_rt/{name}" for name in ("__init__.py", "estimate.py", "knn.py", "tiled.py")]
     proc = subprocess.run(
         [sys.executable, "-m", "mypy", "--no-incremental", "--follow-imports=silent",
          "--ignore-missing-imports", "--cache-dir", str(tmp_path / "cache"), *files],

@@ -17,6 +17,7 @@
 #include "nglo_rt/ngl.hpp"
 #include "nglo_rt/pca.hpp"
 #include "nglo_rt/scales.hpp"
+#include "nglo_rt/tiled.hpp"
 
 namespace py = pybind11;
 
@@ -80,37 +81,7 @@ bool python_signal_pending() {
   return PyErr_CheckSignals() != 0;
 }
 
-py::tuple estimate(const nglo::Estimator& self, const Points& points, std::uint64_t seed,
-                   const std::string& orient, const std::vector<double>& direction,
-                   py::object viewpoints, bool with_confidence, std::size_t tile_points) {
-  const std::size_t n = rows_of(points, "points");
-  nglo::EstimateOptions o;
-  o.seed = seed;
-  o.tile_points = tile_points;
-  o.orient = orient_of(orient);
-  if (direction.size() != 3) throw std::invalid_argument("direction must have 3 components");
-  std::copy(direction.begin(), direction.end(), o.direction);
-  Points vp;
-  if (!viewpoints.is_none()) {
-    vp = viewpoints.cast<Points>();
-    o.viewpoints = vp.data();
-    o.viewpoint_count = rows_of(vp, "viewpoints");
-  }
-  o.interrupted = python_signal_pending;
-  const auto rows = static_cast<py::ssize_t>(n);
-  py::array_t<float> normals({rows, py::ssize_t{3}});
-  py::array_t<float> confidence(with_confidence ? rows : 0);
-  float* np_ = normals.mutable_data();
-  float* cp = with_confidence ? confidence.mutable_data() : nullptr;
-  const double* p = points.data();
-  nglo::EstimateInfo r;
-  try {
-    py::gil_scoped_release release;
-    r = self.estimate(p, n, o, np_, cp);
-  } catch (const nglo::Cancelled&) {
-    if (PyErr_Occurred()) throw py::error_already_set();
-    throw;
-  }
+py::dict info_dict(const nglo::EstimateInfo& r) {
   py::dict info;
   info["side"] = nglo::side_rule_name(r.side);
   info["closed"] = r.closed;
@@ -139,9 +110,113 @@ py::tuple estimate(const nglo::Estimator& self, const Points& points, std::uint6
   sec["side_rule"] = r.seconds.side;
   sec["total"] = r.seconds.total;
   info["seconds"] = sec;
+  return info;
+}
+
+// The options of an estimate as the Python layer passes them (viewpoints: None or (V, 3) float64,
+// kept alive by `vp`).
+nglo::EstimateOptions estimate_options(std::uint64_t seed, const std::string& orient,
+                                       const std::vector<double>& direction,
+                                       const py::object& viewpoints, std::size_t tile_points,
+                                       Points& vp) {
+  nglo::EstimateOptions o;
+  o.seed = seed;
+  o.tile_points = tile_points;
+  o.orient = orient_of(orient);
+  if (direction.size() != 3) throw std::invalid_argument("direction must have 3 components");
+  std::copy(direction.begin(), direction.end(), o.direction);
+  if (!viewpoints.is_none()) {
+    vp = viewpoints.cast<Points>();
+    o.viewpoints = vp.data();
+    o.viewpoint_count = rows_of(vp, "viewpoints");
+  }
+  o.interrupted = python_signal_pending;
+  return o;
+}
+
+py::tuple estimate(const nglo::Estimator& self, const Points& points, std::uint64_t seed,
+                   const std::string& orient, const std::vector<double>& direction,
+                   py::object viewpoints, bool with_confidence, std::size_t tile_points) {
+  const std::size_t n = rows_of(points, "points");
+  Points vp;
+  const nglo::EstimateOptions o =
+      estimate_options(seed, orient, direction, viewpoints, tile_points, vp);
+  const auto rows = static_cast<py::ssize_t>(n);
+  py::array_t<float> normals({rows, py::ssize_t{3}});
+  py::array_t<float> confidence(with_confidence ? rows : 0);
+  float* np_ = normals.mutable_data();
+  float* cp = with_confidence ? confidence.mutable_data() : nullptr;
+  const double* p = points.data();
+  nglo::EstimateInfo r;
+  try {
+    py::gil_scoped_release release;
+    r = self.estimate(p, n, o, np_, cp);
+  } catch (const nglo::Cancelled&) {
+    if (PyErr_Occurred()) throw py::error_already_set();
+    throw;
+  }
+  py::dict info = info_dict(r);
   py::object conf = with_confidence ? py::object(confidence) : py::object(py::none());
   return py::make_tuple(normals, conf, info);
 }
+
+
+// One tile's job as Python holds it: (tile, seed, sheets, refine), plain numbers for any process.
+py::tuple job_tuple(const nglo::TileJob& j) { return py::make_tuple(j.tile, j.seed, j.sheets, j.refine); }
+
+nglo::TileJob job_of(const py::tuple& t) {
+  if (t.size() != 4) throw std::invalid_argument("a tile job is (tile, seed, sheets, refine)");
+  nglo::TileJob j;
+  j.tile = t[0].cast<std::size_t>();
+  j.seed = t[1].cast<std::uint64_t>();
+  j.sheets = t[2].cast<bool>();
+  j.refine = t[3].cast<bool>();
+  return j;
+}
+
+py::dict report_dict(const nglo::TileReport& r) {
+  py::dict d;
+  d["points"] = r.points;
+  d["sheet_turned"] = r.sheet_turned;
+  d["index"] = r.index;
+  d["gvo_fits"] = r.gvo_fits;
+  d["gvo_network"] = r.gvo_network;
+  d["ngl"] = py::make_tuple(r.ngl.neighbours, r.ngl.queries, r.ngl.fit, r.ngl.field, r.ngl.side);
+  return d;
+}
+
+nglo::TileReport report_of(const py::dict& d) {
+  nglo::TileReport r;
+  r.points = d["points"].cast<std::size_t>();
+  r.sheet_turned = d["sheet_turned"].cast<std::size_t>();
+  r.index = d["index"].cast<double>();
+  r.gvo_fits = d["gvo_fits"].cast<double>();
+  r.gvo_network = d["gvo_network"].cast<double>();
+  const auto s = d["ngl"].cast<std::vector<double>>();
+  if (s.size() != 5) throw std::invalid_argument("a tile report's ngl seconds are 5 numbers");
+  r.ngl.neighbours = s[0], r.ngl.queries = s[1], r.ngl.fit = s[2], r.ngl.field = s[3];
+  r.ngl.side = s[4];
+  return r;
+}
+
+py::array_t<std::uint32_t> rows_array(const std::vector<std::uint32_t>& v) {
+  py::array_t<std::uint32_t> a(static_cast<py::ssize_t>(v.size()));
+  std::copy(v.begin(), v.end(), a.mutable_data());
+  return a;
+}
+
+// A reconciliation with the arrays it writes into and the cloud it reads, kept alive together.
+struct Reconciliation {
+  nglo::TiledPlan plan;
+  Points points;
+  py::array_t<float> normals, confidence;
+  bool with_confidence = false, finished = false;
+  std::unique_ptr<nglo::TileReconciler> reconciler;
+
+  void check_open() const {
+    if (finished) throw std::invalid_argument("this reconciliation has finished");
+  }
+};
 
 }  // namespace
 
@@ -288,7 +363,164 @@ PYBIND11_MODULE(_core, m) {
       .def_property_readonly("min_points", &nglo::Estimator::min_points)
       .def("estimate", &estimate, py::arg("points"), py::kw_only(), py::arg("seed"),
            py::arg("orient"), py::arg("direction"), py::arg("viewpoints"),
-           py::arg("confidence"), py::arg("tile_points") = nglo::kDefaultTilePoints);
+           py::arg("confidence"), py::arg("tile_points") = nglo::kDefaultTilePoints)
+      .def(
+          "plan_tiles",
+          [](const nglo::Estimator& self, const Points& points, std::uint64_t seed,
+             const std::string& orient, const std::vector<double>& direction,
+             py::object viewpoints, std::size_t tile_points) {
+            const std::size_t n = rows_of(points, "points");
+            Points vp;
+            const nglo::EstimateOptions o =
+                estimate_options(seed, orient, direction, viewpoints, tile_points, vp);
+            const double* p = points.data();
+            try {
+              py::gil_scoped_release release;
+              return self.plan_tiles(p, n, o);
+            } catch (const nglo::Cancelled&) {
+              if (PyErr_Occurred()) throw py::error_already_set();
+              throw;
+            }
+          },
+          py::arg("points"), py::kw_only(), py::arg("seed"), py::arg("orient"),
+          py::arg("direction"), py::arg("viewpoints"), py::arg("tile_points"))
+      .def(
+          "estimate_tile",
+          [](const nglo::Estimator& self, const py::tuple& job, const Points& points,
+             bool with_confidence) {
+            const nglo::TileJob j = job_of(job);
+            const std::size_t m = rows_of(points, "points");
+            const auto rows = static_cast<py::ssize_t>(m);
+            py::array_t<float> normals({rows, py::ssize_t{3}});
+            py::array_t<float> confidence(with_confidence ? rows : 0);
+            float* np_ = normals.mutable_data();
+            float* cp = with_confidence ? confidence.mutable_data() : nullptr;
+            const double* p = points.data();
+            nglo::TileReport r;
+            try {
+              py::gil_scoped_release release;
+              r = self.estimate_tile(j, p, m, np_, cp, python_signal_pending);
+            } catch (const nglo::Cancelled&) {
+              if (PyErr_Occurred()) throw py::error_already_set();
+              throw;
+            }
+            py::object conf = with_confidence ? py::object(confidence) : py::object(py::none());
+            return py::make_tuple(normals, conf, report_dict(r));
+          },
+          py::arg("job"), py::arg("points"), py::kw_only(), py::arg("confidence"));
+
+  py::class_<nglo::TiledPlan>(m, "TiledPlan")
+      .def_property_readonly("points", &nglo::TiledPlan::points)
+      .def_property_readonly("tiles", &nglo::TiledPlan::tiles)
+      .def("job", [](const nglo::TiledPlan& self, std::size_t t) { return job_tuple(self.job(t)); },
+           py::arg("tile"))
+      .def(
+          "tile_rows",
+          [](const nglo::TiledPlan& self, std::size_t t, const Points& points) {
+            if (rows_of(points, "points") != self.points())
+              throw std::invalid_argument("points must be the plan's cloud of " +
+                                          std::to_string(self.points()) + " points");
+            std::vector<std::uint32_t> own, margin;
+            const double* p = points.data();
+            {
+              py::gil_scoped_release release;
+              self.tile_rows(t, p, own, margin);
+            }
+            return py::make_tuple(rows_array(own), rows_array(margin));
+          },
+          py::arg("tile"), py::arg("points"))
+      .def_property_readonly("info", [](const nglo::TiledPlan& self) { return info_dict(self.info()); })
+      .def("to_bytes",
+           [](const nglo::TiledPlan& self) {
+             const std::vector<std::uint8_t> b = self.to_bytes();
+             return py::bytes(reinterpret_cast<const char*>(b.data()), b.size());
+           })
+      .def_static("from_bytes",
+                  [](const py::bytes& data) {
+                    const std::string b = data;
+                    return nglo::TiledPlan::from_bytes(
+                        reinterpret_cast<const std::uint8_t*>(b.data()), b.size());
+                  },
+                  py::arg("data"))
+      .def(py::pickle(
+          [](const nglo::TiledPlan& self) {
+            const std::vector<std::uint8_t> b = self.to_bytes();
+            return py::make_tuple(py::bytes(reinterpret_cast<const char*>(b.data()), b.size()));
+          },
+          [](const py::tuple& state) {
+            if (state.size() != 1) throw std::invalid_argument("not a pickled TiledPlan");
+            const std::string b = state[0].cast<py::bytes>();
+            return nglo::TiledPlan::from_bytes(reinterpret_cast<const std::uint8_t*>(b.data()),
+                                               b.size());
+          }));
+
+  py::class_<Reconciliation>(m, "TileReconciler")
+      .def(py::init([](const nglo::TiledPlan& plan, const Points& points, bool confidence) {
+             if (rows_of(points, "points") != plan.points())
+               throw std::invalid_argument("points must be the plan's cloud of " +
+                                           std::to_string(plan.points()) + " points");
+             auto r = std::make_unique<Reconciliation>();
+             const auto n = static_cast<py::ssize_t>(plan.points());
+             r->plan = plan;
+             r->points = points;
+             r->normals = py::array_t<float>({n, py::ssize_t{3}});
+             r->confidence = py::array_t<float>(confidence ? n : 0);
+             r->with_confidence = confidence;
+             r->reconciler = std::make_unique<nglo::TileReconciler>(
+                 plan, r->points.data(), r->normals.mutable_data(),
+                 confidence ? r->confidence.mutable_data() : nullptr);
+             return r;
+           }),
+           py::arg("plan"), py::arg("points"), py::arg("confidence"))
+      .def_property_readonly("added",
+                             [](const Reconciliation& self) { return self.reconciler->added(); })
+      .def(
+          "add",
+          [](Reconciliation& self, std::size_t tile, const Floats& normals, py::object confidence,
+             const py::dict& report) {
+            self.check_open();
+            const std::size_t m = rows3(normals, "normals");
+            Floats conf;
+            const float* cp = nullptr;
+            if (!confidence.is_none()) {
+              conf = confidence.cast<Floats>();
+              if (conf.ndim() != 1) throw std::invalid_argument("confidence must be 1-dimensional");
+              cp = conf.data();
+            }
+            const nglo::TileReport r = report_of(report);
+            const float* np_ = normals.data();
+            if (cp != nullptr && static_cast<std::size_t>(conf.shape(0)) != self.plan.own_points(tile))
+              throw std::invalid_argument("confidence must have one value per point tile " +
+                                          std::to_string(tile) + " owns (" +
+                                          std::to_string(self.plan.own_points(tile)) + ")");
+            py::gil_scoped_release release;
+            // The reconciler checks m against the tile; the confidence covers its own points.
+            self.reconciler->add(tile, np_, m, cp, r);
+          },
+          py::arg("tile"), py::arg("normals"), py::arg("confidence"), py::arg("report"))
+      .def(
+          "finish",
+          [](Reconciliation& self, const nglo::Estimator& estimator, std::uint64_t seed,
+             const std::string& orient, const std::vector<double>& direction,
+             py::object viewpoints, std::size_t tile_points) {
+            self.check_open();
+            Points vp;
+            const nglo::EstimateOptions o =
+                estimate_options(seed, orient, direction, viewpoints, tile_points, vp);
+            nglo::EstimateInfo r;
+            try {
+              py::gil_scoped_release release;
+              r = self.reconciler->finish(estimator, o);
+            } catch (const nglo::Cancelled&) {
+              if (PyErr_Occurred()) throw py::error_already_set();
+              throw;
+            }
+            self.finished = true;
+            py::object conf = self.with_confidence ? py::object(self.confidence) : py::none();
+            return py::make_tuple(self.normals, conf, info_dict(r));
+          },
+          py::arg("estimator"), py::kw_only(), py::arg("seed"), py::arg("orient"),
+          py::arg("direction"), py::arg("viewpoints"), py::arg("tile_points"));
 
   py::class_<nglo::GvoRefiner>(m, "GvoRefiner")
       .def(py::init([](const std::string& model_dir, const std::string& onnxruntime_library,

@@ -36,6 +36,60 @@ class Estimator:
         confidence: bool,
         tile_points: int = ...,
     ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32] | None, dict[str, Any]]: ...
+    def plan_tiles(
+        self,
+        points: npt.NDArray[np.float64],
+        *,
+        seed: int,
+        orient: str,
+        direction: list[float],
+        viewpoints: npt.NDArray[np.float64] | None,
+        tile_points: int,
+    ) -> TiledPlan: ...
+    def estimate_tile(
+        self, job: tuple[int, int, bool, bool], points: npt.NDArray[np.float64], *, confidence: bool
+    ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32] | None, dict[str, Any]]: ...
+
+class TiledPlan:
+    """nglo::TiledPlan: a tiled estimate's plan (nglo_rt.tiled); picklable (its bytes)."""
+
+    @property
+    def points(self) -> int: ...
+    @property
+    def tiles(self) -> int: ...
+    @property
+    def info(self) -> dict[str, Any]: ...
+    def job(self, tile: int) -> tuple[int, int, bool, bool]: ...
+    def tile_rows(
+        self, tile: int, points: npt.NDArray[np.float64]
+    ) -> tuple[npt.NDArray[np.uint32], npt.NDArray[np.uint32]]: ...
+    def to_bytes(self) -> bytes: ...
+    @staticmethod
+    def from_bytes(data: bytes) -> TiledPlan: ...
+
+class TileReconciler:
+    """nglo::TileReconciler with the (N, 3) normals and (N,) confidence it writes."""
+
+    def __init__(self, plan: TiledPlan, points: npt.NDArray[np.float64], confidence: bool) -> None: ...
+    @property
+    def added(self) -> int: ...
+    def add(
+        self,
+        tile: int,
+        normals: npt.NDArray[np.float32],
+        confidence: npt.NDArray[np.float32] | None,
+        report: dict[str, Any],
+    ) -> None: ...
+    def finish(
+        self,
+        estimator: Estimator,
+        *,
+        seed: int,
+        orient: str,
+        direction: list[float],
+        viewpoints: npt.NDArray[np.float64] | None,
+        tile_points: int,
+    ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32] | None, dict[str, Any]]: ...
 
 class KnnIndex:
     """The C++ kd-tree (nglo::KnnIndex); the public wrapper is nglo_rt.KDTree. Queries return

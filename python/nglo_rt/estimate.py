@@ -99,6 +99,19 @@ class NormalEstimator:
         [0, 1] (needs ``refine``); with ``return_info`` also an :class:`EstimateInfo`. The
         result is ``normals`` alone or a tuple ``(normals[, confidence][, info])``.
         """
+        pts, core, return_confidence, return_info = self._request(
+            points, orient, viewpoint, seed, return_confidence, return_info, tile_points)
+        normals, confidence, info = self._core.estimate(pts, confidence=return_confidence, **core)
+        out: tuple[Any, ...] = (normals,) + ((confidence,) if return_confidence else ())
+        out += (EstimateInfo.from_core(info),) if return_info else ()
+        return out[0] if len(out) == 1 else out
+
+    def _request(self, points: Any, orient: Any, viewpoint: Any, seed: Any,
+                 return_confidence: Any, return_info: Any,
+                 tile_points: Any) -> tuple[np.ndarray, dict, bool, bool]:
+        """``(points, core options, return_confidence, return_info)``: one call's input and
+        options validated as :meth:`estimate` takes them; the core options are the keywords
+        (seed, orient, direction, viewpoints, tile_points) of ``_core.Estimator.estimate``."""
         return_confidence, return_info, seed, tile_points = self._checked_call(
             return_confidence, return_info, seed, tile_points)
         pts = as_points(points, "points")
@@ -107,12 +120,9 @@ class NormalEstimator:
             raise ValueError(
                 f"points: at least {self.min_points} points are needed, got {pts.shape[0]}{hint}")
         mode, direction, viewpoints = side_request(orient, viewpoint, pts.shape[0])
-        normals, confidence, info = self._core.estimate(
-            pts, seed=seed, orient=mode, direction=list(direction), viewpoints=viewpoints,
-            confidence=return_confidence, tile_points=tile_points)
-        out: tuple[Any, ...] = (normals,) + ((confidence,) if return_confidence else ())
-        out += (EstimateInfo.from_core(info),) if return_info else ()
-        return out[0] if len(out) == 1 else out
+        core = dict(seed=seed, orient=mode, direction=list(direction), viewpoints=viewpoints,
+                    tile_points=tile_points)
+        return pts, core, return_confidence, return_info
 
     def _checked_call(self, return_confidence: Any, return_info: Any, seed: Any,
                       tile_points: Any) -> tuple[bool, bool, int, int]:

@@ -86,6 +86,11 @@ struct NGLO_API EstimateInfo {
 
 NGLO_API const char* side_rule_name(SideRule rule);
 
+class TiledPlan;
+class TileReconciler;
+struct TileJob;
+struct TileReport;
+
 class NGLO_API Estimator {
  public:
   explicit Estimator(const EstimatorOptions& options);
@@ -103,7 +108,17 @@ class NGLO_API Estimator {
   EstimateInfo estimate(const double* points, std::size_t n, const EstimateOptions& options,
                         float* normals, float* confidence = nullptr) const;
 
+  // The steps of a tiled estimate, for running one cloud's tiles elsewhere (nglo_rt/tiled.hpp):
+  // the plan (n > options.tile_points > 0; the checks of estimate), and one tile's normals
+  // (m x 3) and confidence (m, if not null) for its rows (TiledPlan::tile_rows, m x 3 float64).
+  // An estimator with the same thread count, refine and NGL options gives the same bits.
+  TiledPlan plan_tiles(const double* points, std::size_t n, const EstimateOptions& options) const;
+  TileReport estimate_tile(const TileJob& job, const double* points, std::size_t m,
+                           float* normals, float* confidence = nullptr,
+                           const std::function<bool()>& interrupted = {}) const;
+
  private:
+  friend class TileReconciler;
   struct Impl;
   std::unique_ptr<Impl> impl_;
 };
