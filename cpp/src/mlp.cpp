@@ -101,10 +101,27 @@ __attribute__((target("avx512f"))) inline void madd(Vec16& acc, float s, const V
 }
 #endif
 
-// out rows [r, r+R) x columns [c, c + NV lanes) of A (m x k) * B (k x n) [+ bias].
-template <class V, int R, int NV>
+// What a product's output goes through on its way to memory (saves a pass over it): nothing,
+// the ReLU (max(x, 0)), or the ReLU's derivative of a gate (x where gate > 0, else 0), the same
+// selections as the elementwise loops below, so the same bits.
+enum class Post { none, relu, mask };
+
+template <Post P, class V>
+inline void post(V& x, const float* gate) {
+  typedef decltype(x < x) Mask;
+  if constexpr (P == Post::relu) {
+    x = (V)((Mask)x & ~(x < V{}));
+  } else if constexpr (P == Post::mask) {
+    V g;
+    load(g, gate);
+    x = (V)((Mask)x & (g > V{}));
+  }
+}
+
+// out rows [r, r+R) x columns [c, c + NV lanes) of A (m x k) * B (k x n) [+ bias], through P.
+template <class V, int R, int NV, Post P>
 inline void gemm_tile(const float* A, const float* B, const float* bias, float* out,
-                      std::size_t r, int k, int n, int c) {
+                      const float* gate, std::size_t r, int k, int n, int c) {
   constexpr int L = lanes<V>();
   V acc[R][NV];
   for (int v = 0; v < NV; ++v) {
@@ -122,15 +139,38 @@ inline void gemm_tile(const float* A, const float* B, const float* bias, float* 
     }
   }
   for (int i = 0; i < R; ++i)
-    for (int v = 0; v < NV; ++v) store(out + (r + i) * n + c + L * v, acc[i][v]);
+    for (int v = 0; v < NV; ++v) {
+      const std::size_t at = (r + i) * n + c + L * v;
+      post<P>(acc[i][v], gate + at);
+      store(out + at, acc[i][v]);
+    }
 }
 
-template <class V, int R, int NV>
+template <class V, int R, int NV, Post P>
 inline void gemm_panel(const float* A, const float* B, const float* bias, float* out,
-                       std::size_t m, int k, int n, int c) {
+                       const float* gate, std::size_t m, int k, int n, int c) {
   std::size_t r = 0;
-  for (; r + R <= m; r += R) gemm_tile<V, R, NV>(A, B, bias, out, r, k, n, c);
-  for (; r < m; ++r) gemm_tile<V, 1, NV>(A, B, bias, out, r, k, n, c);
+  for (; r + R <= m; r += R) gemm_tile<V, R, NV, P>(A, B, bias, out, gate, r, k, n, c);
+  for (; r < m; ++r) gemm_tile<V, 1, NV, P>(A, B, bias, out, gate, r, k, n, c);
+}
+
+// The elementwise loops of a step, written plainly: exact operations, so every vector width
+// the compiler picks gives the same bits. Compiled inside each kernel set below (flatten), they
+// run at its width instead of the baseline's 4 lanes.
+
+// z = max(z, 0) (the ReLU).
+inline void relu_rows(float* z, std::size_t count) {
+  for (std::size_t i = 0; i < count; ++i) z[i] = std::max(z[i], 0.0f);
+}
+
+// out = in where a > 0, else 0 (the ReLU's derivative). Both loads are unconditional, so the
+// compiler emits compares and selects for any vector unit; a branch per element mispredicts
+// half the time (measured: 16 % of NGL's fit time in a baseline x86-64 build).
+inline void relu_mask_rows(const float* a, const float* in, float* out, std::size_t count) {
+  for (std::size_t i = 0; i < count; ++i) {
+    const float x = in[i];
+    out[i] = a[i] > 0.0f ? x : 0.0f;
+  }
 }
 
 // Rows [r0, r1) of out = A B [+ bias], one sample at a time: the order every kernel keeps.
@@ -189,20 +229,34 @@ inline void gemm_narrow(const float* A, const float* B, const float* bias, float
   gemm_plain(A, B, bias, out, r, m, k, N);
 }
 
-// out (m x n) = A (m x k) * B (k x n) [+ bias].
+template <class V, int R, int NV, Post P>
+inline void gemm_panels(const float* A, const float* B, const float* bias, float* out,
+                        const float* gate, std::size_t m, int k, int n) {
+  constexpr int L = lanes<V>();
+  int c = 0;
+  for (; c + NV * L <= n; c += NV * L) gemm_panel<V, R, NV, P>(A, B, bias, out, gate, m, k, n, c);
+  for (; c < n; c += L) gemm_panel<V, R, 1, P>(A, B, bias, out, gate, m, k, n, c);
+}
+
+// out (m x n) = A (m x k) * B (k x n) [+ bias], through `post` (gate: m x n, for Post::mask).
 template <class V, int R, int NV>
 inline void gemm_rows_with(const float* A, const float* B, const float* bias, float* out,
-                           std::size_t m, int k, int n) {
+                           std::size_t m, int k, int n, Post p, const float* gate) {
   constexpr int L = lanes<V>();
   if (n % L == 0) {
-    int c = 0;
-    for (; c + NV * L <= n; c += NV * L) gemm_panel<V, R, NV>(A, B, bias, out, m, k, n, c);
-    for (; c < n; c += L) gemm_panel<V, R, 1>(A, B, bias, out, m, k, n, c);
-    return;
+    if (p == Post::relu) return gemm_panels<V, R, NV, Post::relu>(A, B, bias, out, gate, m, k, n);
+    if (p == Post::mask) return gemm_panels<V, R, NV, Post::mask>(A, B, bias, out, gate, m, k, n);
+    return gemm_panels<V, R, NV, Post::none>(A, B, bias, out, gate, m, k, n);
   }
-  if (n == 1) return gemm_narrow<V, 1>(A, B, bias, out, m, k);
-  if (n == 3) return gemm_narrow<V, 3>(A, B, bias, out, m, k);
-  gemm_plain(A, B, bias, out, 0, m, k, n);
+  if (n == 1) {
+    gemm_narrow<V, 1>(A, B, bias, out, m, k);
+  } else if (n == 3) {
+    gemm_narrow<V, 3>(A, B, bias, out, m, k);
+  } else {
+    gemm_plain(A, B, bias, out, 0, m, k, n);
+  }
+  if (p == Post::relu) relu_rows(out, m * n);
+  if (p == Post::mask) relu_mask_rows(gate, out, out, m * n);
 }
 
 // G rows [i, i+R) x columns [c, c + NV lanes) += S^T A over all m samples.
@@ -292,25 +346,6 @@ inline void accumulate_outer_with(const float* S, const float* A, float* G, std:
   }
 }
 
-// The elementwise loops of a step, written plainly: exact operations, so every vector width
-// the compiler picks gives the same bits. Compiled inside each kernel set below (flatten), they
-// run at its width instead of the baseline's 4 lanes.
-
-// z = max(z, 0) (the ReLU).
-inline void relu_rows(float* z, std::size_t count) {
-  for (std::size_t i = 0; i < count; ++i) z[i] = std::max(z[i], 0.0f);
-}
-
-// out = in where a > 0, else 0 (the ReLU's derivative). Both loads are unconditional, so the
-// compiler emits compares and selects for any vector unit; a branch per element mispredicts
-// half the time (measured: 16 % of NGL's fit time in a baseline x86-64 build).
-inline void relu_mask_rows(const float* a, const float* in, float* out, std::size_t count) {
-  for (std::size_t i = 0; i < count; ++i) {
-    const float x = in[i];
-    out[i] = a[i] > 0.0f ? x : 0.0f;
-  }
-}
-
 // g (n) += the m rows of x (m x n), in row order.
 inline void add_rows_plain(const float* x, float* g, std::size_t m, std::size_t n) {
   for (std::size_t r = 0; r < m; ++r) {
@@ -378,9 +413,9 @@ inline void adam_with(float* params, const float* grad, double* m, double* v, st
 // the CPU, so a portable build runs them as fast as a -march=native one. Tiles fill the
 // register file without spilling: 4 x 4 zmm (32 registers), 4 x 2 ymm and 4 x 2 xmm (16).
 struct KernelSet {
-  void (*gemm)(const float*, const float*, const float*, float*, std::size_t, int, int);
+  void (*gemm)(const float*, const float*, const float*, float*, std::size_t, int, int, Post,
+               const float*);
   void (*outer)(const float*, const float*, float*, std::size_t, int, int);
-  void (*relu)(float*, std::size_t);
   void (*mask)(const float*, const float*, float*, std::size_t);
   void (*add_rows)(const float*, float*, std::size_t, std::size_t);
   void (*adam)(float*, const float*, double*, double*, std::size_t, double, double, double);
@@ -388,14 +423,13 @@ struct KernelSet {
 
 #define NGLO_RT_KERNEL_SET(NAME, ATTR, V, NV, VD)                                              \
   ATTR void NAME##_gemm(const float* A, const float* B, const float* bias, float* out,        \
-                        std::size_t m, int k, int n) {                                        \
-    gemm_rows_with<V, 4, NV>(A, B, bias, out, m, k, n);                                       \
+                        std::size_t m, int k, int n, Post p, const float* gate) {             \
+    gemm_rows_with<V, 4, NV>(A, B, bias, out, m, k, n, p, gate);                              \
   }                                                                                           \
   ATTR void NAME##_outer(const float* S, const float* A, float* G, std::size_t m, int n,      \
                          int k) {                                                             \
     accumulate_outer_with<V, 4, NV>(S, A, G, m, n, k);                                        \
   }                                                                                           \
-  ATTR void NAME##_relu(float* z, std::size_t count) { relu_rows(z, count); }                 \
   ATTR void NAME##_mask(const float* a, const float* in, float* out, std::size_t count) {     \
     relu_mask_rows(a, in, out, count);                                                        \
   }                                                                                           \
@@ -406,8 +440,8 @@ struct KernelSet {
                         double lr, double c1, double c2) {                                    \
     adam_with<VD>(p, g, m, v, n, lr, c1, c2);                                                 \
   }                                                                                           \
-  constexpr KernelSet NAME##_set{NAME##_gemm, NAME##_outer,    NAME##_relu,                   \
-                                 NAME##_mask, NAME##_add_rows, NAME##_adam};
+  constexpr KernelSet NAME##_set{NAME##_gemm, NAME##_outer, NAME##_mask, NAME##_add_rows,    \
+                                 NAME##_adam};
 
 NGLO_RT_KERNEL_SET(baseline, __attribute__((flatten)), Vec4, 2, VecD2)
 #ifdef NGLO_RT_X86_KERNELS
@@ -441,8 +475,8 @@ const KernelSet& kernels() {
 }
 
 void gemm_rows(const float* A, const float* B, const float* bias, float* out, std::size_t m,
-               int k, int n) {
-  kernels().gemm(A, B, bias, out, m, k, n);
+               int k, int n, Post p = Post::none, const float* gate = nullptr) {
+  kernels().gemm(A, B, bias, out, m, k, n, p, gate);
 }
 
 void accumulate_outer(const float* S, const float* A, float* G, std::size_t m, int n, int k) {
@@ -459,18 +493,17 @@ MlpWorkspace::MlpWorkspace(const MlpLayout& layout, std::size_t capacity)
     : L_(layout), cap_(capacity) {
   const int H = L_.width;
   a_.resize(L_.depth + 1);
-  e_.resize(L_.depth + 1);
   s_.resize(L_.depth + 1);
   for (int l = 0; l <= L_.depth; ++l) {
     const int dim = l == 0 ? 3 : H;
     a_[l].resize(capacity * dim);
-    e_[l].resize(capacity * dim);
-    s_[l].resize(capacity * dim);
+    if (l > 0) s_[l].resize(capacity * dim);
   }
+  e0_.resize(capacity * 3);
   f_.resize(capacity);
   F_.resize(capacity);
-  ebar_.resize(capacity * H);
-  sbar_.resize(capacity * H);
+  ebar_.resize(capacity * std::max(H, 3));  // first dL/de_0 (m x 3), then m x H
+  sbar_.resize(capacity * std::max(H, 3));
   abar_.resize(capacity * H);
   zbar_.resize(capacity * H);
 }
@@ -481,8 +514,7 @@ void MlpWorkspace::forward(const float* params, const MlpTransposed& t, const fl
   for (int l = 0; l < L_.depth; ++l) {
     const int in = L_.in_dim(l), out = L_.out_dim(l);
     float* z = a_[l + 1].data();
-    gemm_rows(a_[l].data(), t.wt[l].data(), params + L_.b_offset[l], z, m, in, out);
-    kernels().relu(z, m * out);
+    gemm_rows(a_[l].data(), t.wt[l].data(), params + L_.b_offset[l], z, m, in, out, Post::relu);
   }
   // f = a_depth w_out + b (w_out: 1 x H, i.e. an H x 1 matrix)
   gemm_rows(a_[L_.depth].data(), params + L_.w_offset[L_.depth], params + L_.b_offset[L_.depth],
@@ -492,15 +524,14 @@ void MlpWorkspace::forward(const float* params, const MlpTransposed& t, const fl
 void MlpWorkspace::input_gradient(const float* params, std::size_t m) {
   const int H = L_.width, D = L_.depth;
   const float* w_out = params + L_.w_offset[D];
-  for (std::size_t r = 0; r < m; ++r) std::copy(w_out, w_out + H, e_[D].data() + r * H);
-  for (int l = D; l >= 1; --l) {
-    const float* a = a_[l].data();
-    float* s = s_[l].data();
-    const float* e = e_[l].data();
-    relu_mask(a, e, s, m * H);
-    // e_{l-1} = s_l W_{l-1}  (W_{l-1}: H x in)
-    gemm_rows(s, params + L_.w_offset[l - 1], nullptr, e_[l - 1].data(), m, H, L_.in_dim(l - 1));
-  }
+  float* e_top = sbar_.data();  // e_depth = w_out in every row (scratch: sbar_ is free here)
+  for (std::size_t r = 0; r < m; ++r) std::copy(w_out, w_out + H, e_top + r * H);
+  relu_mask(a_[D].data(), e_top, s_[D].data(), m * H);
+  // e_{l-1} = s_l W_{l-1} (W_{l-1}: H x in), and s_{l-1} = e_{l-1} * mask_{l-1} as it is stored.
+  for (int l = D; l > 1; --l)
+    gemm_rows(s_[l].data(), params + L_.w_offset[l - 1], nullptr, s_[l - 1].data(), m, H, H,
+              Post::mask, a_[l - 1].data());
+  gemm_rows(s_[1].data(), params + L_.w_offset[0], nullptr, e0_.data(), m, H, 3);
 }
 
 void MlpWorkspace::eval(const float* params, const MlpTransposed& t, const float* x,
@@ -510,7 +541,7 @@ void MlpWorkspace::eval(const float* params, const MlpTransposed& t, const float
     forward(params, t, x + 3 * b, c);
     input_gradient(params, c);
     std::copy(f_.begin(), f_.begin() + c, f + b);
-    std::copy(e_[0].begin(), e_[0].begin() + 3 * c, grad + 3 * b);
+    std::copy(e0_.begin(), e0_.begin() + 3 * c, grad + 3 * b);
   }
 }
 
@@ -526,7 +557,7 @@ double MlpWorkspace::loss_gradient(const float* params, const MlpTransposed& t, 
   double loss = 0;
   float* G = ebar_.data();
   for (std::size_t r = 0; r < m; ++r) {
-    const float* g = e_[0].data() + 3 * r;
+    const float* g = e0_.data() + 3 * r;
     const double gn = std::max(1e-12, std::sqrt(double(g[0]) * g[0] + double(g[1]) * g[1] +
                                                  double(g[2]) * g[2]));
     const double v[3] = {g[0] / gn, g[1] / gn, g[2] / gn};
@@ -549,16 +580,17 @@ double MlpWorkspace::loss_gradient(const float* params, const MlpTransposed& t, 
   // Reverse of the input-gradient chain: e_{l-1} = s_l W_{l-1}, s_l = e_l * mask_l, e_D = w_out.
   // ebar holds dL/de_{l-1}; sbar = dL/ds_l = ebar W_{l-1}^T.
   {
-    std::vector<float>& eb = ebar_;
+    float* eb = ebar_.data();
+    float* next = sbar_.data();
     for (int l = 1; l <= D; ++l) {
       const int in = L_.in_dim(l - 1);
-      accumulate_outer(s_[l].data(), eb.data(), grad + L_.w_offset[l - 1], m, H, in);
-      // sbar (m x H) = ebar (m x in) * W_{l-1}^T (in x H) = rows of wt[l-1]
-      gemm_rows(eb.data(), t.wt[l - 1].data(), nullptr, sbar_.data(), m, in, H);
-      const float* a = a_[l].data();
-      relu_mask(a, sbar_.data(), eb.data(), m * H);
+      accumulate_outer(s_[l].data(), eb, grad + L_.w_offset[l - 1], m, H, in);
+      // sbar (m x H) = ebar (m x in) * W_{l-1}^T (in x H) = rows of wt[l-1], and the next
+      // ebar = sbar * mask_l as it is stored.
+      gemm_rows(eb, t.wt[l - 1].data(), nullptr, next, m, in, H, Post::mask, a_[l].data());
+      std::swap(eb, next);
     }
-    kernels().add_rows(eb.data(), grad + L_.w_offset[D], m, H);
+    kernels().add_rows(eb, grad + L_.w_offset[D], m, H);
   }
 
   // Ordinary backpropagation of F through the forward pass.
@@ -576,14 +608,18 @@ double MlpWorkspace::loss_gradient(const float* params, const MlpTransposed& t, 
       }
     }
     grad[L_.b_offset[D]] += static_cast<float>(gb_out);
+    float* zbar = zbar_.data();
+    float* next = abar_.data();
+    relu_mask(a_[D].data(), abar_.data(), zbar, m * H);
     for (int l = D; l >= 1; --l) {
-      const float* a = a_[l].data();
-      relu_mask(a, abar_.data(), zbar_.data(), m * H);
       const int in = L_.in_dim(l - 1);
-      accumulate_outer(zbar_.data(), a_[l - 1].data(), grad + L_.w_offset[l - 1], m, H, in);
-      kernels().add_rows(zbar_.data(), grad + L_.b_offset[l - 1], m, H);
-      if (l > 1)  // abar_{l-1} = zbar W_{l-1}
-        gemm_rows(zbar_.data(), params + L_.w_offset[l - 1], nullptr, abar_.data(), m, H, in);
+      accumulate_outer(zbar, a_[l - 1].data(), grad + L_.w_offset[l - 1], m, H, in);
+      kernels().add_rows(zbar, grad + L_.b_offset[l - 1], m, H);
+      if (l > 1) {  // zbar_{l-1} = (zbar W_{l-1}) * mask_{l-1}
+        gemm_rows(zbar, params + L_.w_offset[l - 1], nullptr, next, m, H, in, Post::mask,
+                  a_[l - 1].data());
+        std::swap(zbar, next);
+      }
     }
   }
   return loss * scale;

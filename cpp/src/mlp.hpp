@@ -43,8 +43,8 @@ class MlpWorkspace {
   const MlpLayout& L_;
   std::size_t cap_;
   std::vector<std::vector<float>> a_;  // activations a_0 = x, a_1..a_depth
-  std::vector<std::vector<float>> e_;  // e_l = df/da_l
-  std::vector<std::vector<float>> s_;  // s_l = e_l * mask_l
+  std::vector<std::vector<float>> s_;  // s_l = e_l * mask_l (l >= 1), with e_l = df/da_l
+  std::vector<float> e0_;              // e_0 = grad f
   std::vector<float> f_;
   std::vector<float> ebar_, sbar_, abar_, zbar_, F_;
 };
