@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import math
+import os
 import sys
 import time
 from collections.abc import Iterator, Sequence
@@ -141,7 +142,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="estimate the inputs as tasks on a Dask cluster (pip install "
                         "'nglo_rt[dask]'): the scheduler at SCHEDULER_ADDRESS (e.g. "
                         "tcp://host:8786), or without one a local cluster of --workers processes; "
-                        "--threads is per task (default 1 with --dask)")
+                        "--threads is per task (default 1 with --dask). One input with an output "
+                        "file: its spatial tiles are the tasks (--tile-points)")
     p.add_argument("--workers", type=int, default=None, metavar="N",
                    help="worker processes of --dask's local cluster (default: CPUs / threads)")
     section = p.add_argument_group(
@@ -370,6 +372,17 @@ def _os_message(exc: OSError) -> str:
     return exc.strerror or str(exc)
 
 
+def _names_a_file(output: str) -> bool:
+    """Whether OUT names a point-cloud file (a known extension, not an existing directory)."""
+    if os.path.isdir(output):
+        return False
+    try:
+        fileio.format_of(output)
+    except ValueError:
+        return False
+    return True
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``nglo-rt estimate`` with ``argv`` (default ``sys.argv[2:]``); returns the exit code."""
     argv = list(sys.argv[2:] if argv is None else argv)
@@ -388,8 +401,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             from . import batch
 
             batch.check_cli_args(args, parser.error)
-        else:
-            args.input = args.input[0]
+        # One input with --dask and an output file: its tiles as tasks (nglo_rt.dask)
+        one_on_dask = len(args.input) == 1 and args.dask is not None and _names_a_file(args.output)
+        if one_on_dask or not many:
+            args.input, many = args.input[0], False
     except _UsageError as exc:
         error(str(exc))
         return 2
@@ -398,7 +413,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if many:
             return batch.cli_run(args, progress)
-        _run(args, progress)
+        if one_on_dask:
+            from .dask import ClusterEstimator, _need_dask
+
+            try:
+                _need_dask()
+            except ImportError as exc:
+                error(f"--dask: {exc}")
+                return 1
+            _run(args, progress, ClusterEstimator(
+                client=args.dask or None, n_workers=args.workers, num_threads=args.threads or 1,
+                seed=args.seed, refine=args.refine))
+        else:
+            _run(args, progress)
     except (ValueError, OSError, MemoryError) as exc:  # CloudFileError, the library's validation
         error(error_line(exc))
     except KeyboardInterrupt:
