@@ -16,7 +16,7 @@ import pytest
 
 from nglo_rt import _core
 
-SHAPES = [(64, 3), (32, 2), (20, 2), (7, 1)]  # multiples of 16 and 4 lanes, and neither
+SHAPES = [(64, 3), (24, 2), (20, 2), (7, 1)]  # multiples of 16, 8 and 4 lanes, and none
 
 CHILD = r"""
 import sys
@@ -25,7 +25,7 @@ from nglo_rt import _core
 from nglo_rt.ngl import NglSettings, ngl_normals
 
 out = {}
-for width, depth in [(64, 3), (32, 2), (20, 2), (7, 1)]:
+for width, depth in [(64, 3), (24, 2), (20, 2), (7, 1)]:
     rng = np.random.default_rng(width + depth)
     p = _core.mlp_initial_parameters(width, depth, 0.3, 1)
     p = p + rng.normal(0, 0.05, p.shape).astype(np.float32)

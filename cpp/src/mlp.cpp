@@ -421,13 +421,19 @@ struct KernelSet {
   void (*adam)(float*, const float*, double*, double*, std::size_t, double, double, double);
 };
 
-#define NGLO_RT_KERNEL_SET(NAME, ATTR, V, NV, VD)                                              \
+// A width that fills the half vector W but not V (24 for V of 16 lanes) takes W's fused
+// kernels, so AVX-512 gives AVX2's bits at every width (V's unfused loop would differ).
+#define NGLO_RT_KERNEL_SET(NAME, ATTR, V, NV, W, NW, VD)                                       \
   ATTR void NAME##_gemm(const float* A, const float* B, const float* bias, float* out,        \
                         std::size_t m, int k, int n, Post p, const float* gate) {             \
+    if (n % lanes<V>() != 0 && n % lanes<W>() == 0)                                           \
+      return gemm_rows_with<W, 4, NW>(A, B, bias, out, m, k, n, p, gate);                     \
     gemm_rows_with<V, 4, NV>(A, B, bias, out, m, k, n, p, gate);                              \
   }                                                                                           \
   ATTR void NAME##_outer(const float* S, const float* A, float* G, std::size_t m, int n,      \
                          int k) {                                                             \
+    if (k % lanes<V>() != 0 && k % lanes<W>() == 0)                                           \
+      return accumulate_outer_with<W, 4, NW>(S, A, G, m, n, k);                               \
     accumulate_outer_with<V, 4, NV>(S, A, G, m, n, k);                                        \
   }                                                                                           \
   ATTR void NAME##_mask(const float* a, const float* in, float* out, std::size_t count) {     \
@@ -443,10 +449,11 @@ struct KernelSet {
   constexpr KernelSet NAME##_set{NAME##_gemm, NAME##_outer, NAME##_mask, NAME##_add_rows,    \
                                  NAME##_adam};
 
-NGLO_RT_KERNEL_SET(baseline, __attribute__((flatten)), Vec4, 2, VecD2)
+NGLO_RT_KERNEL_SET(baseline, __attribute__((flatten)), Vec4, 2, Vec4, 2, VecD2)
 #ifdef NGLO_RT_X86_KERNELS
-NGLO_RT_KERNEL_SET(avx2, __attribute__((target("avx2,fma"), flatten)), Vec8, 2, VecD4)
-NGLO_RT_KERNEL_SET(avx512, __attribute__((target("avx512f,avx2,fma"), flatten)), Vec16, 4, VecD8)
+NGLO_RT_KERNEL_SET(avx2, __attribute__((target("avx2,fma"), flatten)), Vec8, 2, Vec8, 2, VecD4)
+NGLO_RT_KERNEL_SET(avx512, __attribute__((target("avx512f,avx2,fma"), flatten)), Vec16, 4, Vec8, 2,
+                   VecD8)
 #endif
 #undef NGLO_RT_KERNEL_SET
 
