@@ -47,6 +47,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help="rounds, serial and Dask in alternating order (medians are shown)")
     dk.add_argument("--tmp", default=None, help="where the files are written (default: the "
                                                 "system's temporary directory)")
+    dk.add_argument("--tiled", action="store_true",
+                    help="instead: one cloud of --points points in tiles of --tile-points, in "
+                         "this process and as tasks (nglo_rt.dask.estimate_tiled)")
+    dk.add_argument("--tile-points", type=int, default=500_000, metavar="N",
+                    help="tile limit of --tiled (default 500000)")
+    dk.add_argument("--shape", default="donut", help="procedural shape of --tiled (default donut)")
     sc = sub.add_parser("scale", help="time, peak memory and accuracy from 100k points to "
                                       "millions (tiled above --tile-points; fresh process each)")
     sc.add_argument("--sizes", type=_int_list, default=[100_000, 1_000_000, 2_000_000],
@@ -72,9 +78,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     elif args.which == "dask":
         from . import dask_bench
 
-        print(dask_bench.run(files=args.files, points=args.points, workers=args.workers,
-                             threads=args.threads, seed=args.seed, repeats=args.repeats,
-                             folder=args.tmp))
+        if args.tiled:
+            print(dask_bench.run_tiled(points=args.points, tile_points=args.tile_points,
+                                       workers=args.workers, seed=args.seed, shape=args.shape,
+                                       threads=args.threads))
+        else:
+            print(dask_bench.run(files=args.files, points=args.points, workers=args.workers,
+                                 threads=args.threads, seed=args.seed, repeats=args.repeats,
+                                 folder=args.tmp))
     elif args.which == "confidence":
         from . import confidence
 

@@ -117,3 +117,60 @@ def run(*, files: int, points: int, workers: int, threads: int, seed: int = 0,
                 f"Outputs identical to the serial run's (whole files, byte for byte): "
                 f"{same}/{compared}."]
     return "\n".join(out)
+
+
+def run_tiled(*, points: int, tile_points: int, workers: int, seed: int = 0,
+              shape: str = "donut", threads: int = 2) -> str:
+    """The Markdown table of one cloud of ``points`` points in tiles of ``tile_points``: in this
+    process one tile after another with 1 thread (the Dask tasks' thread count, so the same
+    bits) and with ``threads``, and on a fresh LocalCluster of ``workers`` single-threaded
+    processes (nglo_rt.dask.estimate_tiled; the cluster's start timed apart), and whether the
+    normals equal the 1-thread run's bit for bit."""
+    import distributed
+
+    import nglo_rt
+
+    from .. import dask as nglo_dask
+
+    rng = np.random.default_rng(seed)
+    pts, _ = PROCEDURAL_SHAPES[shape].sample(points, rng)
+    pts = pts + rng.normal(scale=0.002, size=pts.shape)
+
+    def timed(fn):
+        t0 = time.perf_counter()
+        out = fn()
+        return out, time.perf_counter() - t0
+
+    one, one_s = timed(lambda: nglo_rt.estimate(pts, tile_points=tile_points, num_threads=1,
+                                                seed=seed, return_info=True))
+    normals, info = one
+    many, many_s = timed(lambda: nglo_rt.estimate(pts, tile_points=tile_points,
+                                                  num_threads=threads, seed=seed))
+    (client, cluster), start_s = timed(lambda: _local_cluster(distributed, nglo_dask, workers))
+    try:
+        on_dask, dask_s = timed(lambda: nglo_dask.estimate_tiled(
+            pts, client=client, tile_points=tile_points, num_threads=1, seed=seed))
+    finally:
+        client.close()
+        cluster.close()
+    rows = [("in this process, tiles in turn", "1 x 1", one_s, normals),
+            ("in this process, tiles in turn", f"1 x {threads}", many_s, many),
+            ("Dask LocalCluster, tiles as tasks (nglo_rt.dask.estimate_tiled)", f"{workers} x 1",
+             dask_s, on_dask)]
+    out = [f"One cloud of {points} points ({shape}, noise 0.002), tile_points {tile_points}: "
+           f"{info.tiles} tiles, the largest {info.largest_tile} points with its margin; NGL + "
+           f"GVO, seed {seed}; each run loads the model in each of its processes", "",
+           "| run | processes x threads | wall (s) | points/s | vs 1 x 1 | normals = 1 x 1's |",
+           "|---|---|---|---|---|---|"]
+    for name, shape_, seconds, result in rows:
+        out.append(f"| {name} | {shape_} | {seconds:.1f} | {points / seconds:,.0f} | "
+                   f"{one_s / seconds:.2f} | {'yes' if np.array_equal(result, normals) else 'no'} |")
+    out += ["", f"LocalCluster start (not in the Dask row): {start_s:.1f} s."]
+    return "\n".join(out)
+
+
+def _local_cluster(distributed, nglo_dask, workers: int):
+    cluster = distributed.LocalCluster(
+        n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
+        silence_logs=logging.ERROR, env=nglo_dask.worker_env(1))
+    return distributed.Client(cluster), cluster
