@@ -17,7 +17,7 @@ distributed = pytest.importorskip("distributed")
 
 import nglo_rt  # noqa: E402
 from nglo_rt import dask as nglo_dask  # noqa: E402
-from nglo_rt import fileio  # noqa: E402
+from nglo_rt import cli_estimate, fileio  # noqa: E402
 from synthetic_shapes import torus  # noqa: E402
 from test_cli_many import run  # noqa: E402
 from test_dask import client  # noqa: E402,F401  (the module's LocalCluster of 2 workers)
@@ -127,7 +127,10 @@ def test_cli_one_big_file_on_dask_writes_the_serial_bytes(client, ring, tmp_path
     address = client.scheduler.address
     assert run(big, "-o", tmp_path / "dask.npy", *common, "--dask", address) == 0
     err = capsys.readouterr().err
-    assert "nglo-rt: tiles: estimated in" in err and err == serial_err
+    # the same notes, but for the serial run's out-of-core path (the cluster's holds the cloud)
+    assert cli_estimate.OUT_OF_CORE_NOTE in serial_err
+    assert "nglo-rt: tiles: estimated in" in err
+    assert err == serial_err.replace(cli_estimate.OUT_OF_CORE_NOTE, "")
     assert (tmp_path / "dask.npy").read_bytes() == (tmp_path / "serial.npy").read_bytes()
     # an output directory keeps the many-files behaviour: the file is one task, named as its input
     assert run(big, "-o", tmp_path / "dir", *common, "--dask", address, "-q") == 0

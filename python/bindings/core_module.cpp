@@ -205,6 +205,24 @@ py::array_t<std::uint32_t> rows_array(const std::vector<std::uint32_t>& v) {
   return a;
 }
 
+// An array the caller gives to be written in place (a memory map of a file, say): float32,
+// C-contiguous, writable and of this shape, or std::invalid_argument (never a silent copy).
+py::array_t<float> output_array(const py::object& a, const std::vector<py::ssize_t>& shape,
+                                const char* name) {
+  const std::string what = std::string(name) + " must be a writable C-contiguous float32 array";
+  if (!py::isinstance<py::array>(a)) throw std::invalid_argument(what);
+  const auto arr = py::reinterpret_borrow<py::array>(a);
+  if (!arr.dtype().is(py::dtype::of<float>()) || !(arr.flags() & py::array::c_style) ||
+      !arr.writeable())
+    throw std::invalid_argument(what);
+  bool same = arr.ndim() == static_cast<py::ssize_t>(shape.size());
+  for (std::size_t d = 0; same && d < shape.size(); ++d) same = arr.shape(d) == shape[d];
+  if (!same)
+    throw std::invalid_argument(std::string(name) + " must have shape (" +
+                                std::to_string(shape[0]) + (shape.size() > 1 ? ", 3)" : ",)"));
+  return py::array_t<float>(py::reinterpret_borrow<py::object>(a));
+}
+
 // A reconciliation with the arrays it writes into and the cloud it reads, kept alive together.
 struct Reconciliation {
   nglo::TiledPlan plan;
@@ -455,7 +473,8 @@ PYBIND11_MODULE(_core, m) {
           }));
 
   py::class_<Reconciliation>(m, "TileReconciler")
-      .def(py::init([](const nglo::TiledPlan& plan, const Points& points, bool confidence) {
+      .def(py::init([](const nglo::TiledPlan& plan, const Points& points, bool confidence,
+                       const py::object& out, const py::object& confidence_out) {
              if (rows_of(points, "points") != plan.points())
                throw std::invalid_argument("points must be the plan's cloud of " +
                                            std::to_string(plan.points()) + " points");
@@ -463,15 +482,20 @@ PYBIND11_MODULE(_core, m) {
              const auto n = static_cast<py::ssize_t>(plan.points());
              r->plan = plan;
              r->points = points;
-             r->normals = py::array_t<float>({n, py::ssize_t{3}});
-             r->confidence = py::array_t<float>(confidence ? n : 0);
+             r->normals = out.is_none() ? py::array_t<float>({n, py::ssize_t{3}})
+                                        : output_array(out, {n, 3}, "out");
+             if (confidence_out.is_none() || !confidence)
+               r->confidence = py::array_t<float>(confidence ? n : 0);
+             else
+               r->confidence = output_array(confidence_out, {n}, "confidence_out");
              r->with_confidence = confidence;
              r->reconciler = std::make_unique<nglo::TileReconciler>(
                  plan, r->points.data(), r->normals.mutable_data(),
                  confidence ? r->confidence.mutable_data() : nullptr);
              return r;
            }),
-           py::arg("plan"), py::arg("points"), py::arg("confidence"))
+           py::arg("plan"), py::arg("points"), py::arg("confidence"), py::kw_only(),
+           py::arg("out") = py::none(), py::arg("confidence_out") = py::none())
       .def_property_readonly("added",
                              [](const Reconciliation& self) { return self.reconciler->added(); })
       .def(

@@ -68,9 +68,19 @@ class TiledPlan:
     def from_bytes(data: bytes) -> TiledPlan: ...
 
 class TileReconciler:
-    """nglo::TileReconciler with the (N, 3) normals and (N,) confidence it writes."""
+    """nglo::TileReconciler with the (N, 3) normals and (N,) confidence it writes: new arrays, or
+    ``out`` / ``confidence_out`` (writable C-contiguous float32, memory maps included; anything
+    else is a ValueError) written in place."""
 
-    def __init__(self, plan: TiledPlan, points: npt.NDArray[np.float64], confidence: bool) -> None: ...
+    def __init__(
+        self,
+        plan: TiledPlan,
+        points: npt.NDArray[np.float64],
+        confidence: bool,
+        *,
+        out: npt.NDArray[np.float32] | None = None,
+        confidence_out: npt.NDArray[np.float32] | None = None,
+    ) -> None: ...
     @property
     def added(self) -> int: ...
     def add(

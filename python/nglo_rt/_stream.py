@@ -7,6 +7,10 @@ the input's records again, a chunk at a time, with the new attributes (``nx ny n
 bytes. It applies to LAS/LAZ to LAS/LAZ (laspy's chunked reader and writer), binary PLY to binary
 PLY and NPY to NPY (memory maps, one chunk mapped at a time); other pairs, and the rare layouts
 named in :func:`open_streamed`, take the whole-cloud path of :mod:`fileio`.
+
+Given a :class:`~nglo_rt._spill.Spill`, a cloud of more than its ``above`` points has its
+coordinates (and sensors) written to temporary files as they are read and memory-mapped, not
+held in memory: the out-of-core estimate (``Streamed.spilled``).
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ from typing import Any, BinaryIO, Callable, Iterator
 import numpy as np
 
 from . import fileio
+from ._spill import Spill
 from .fileio import CloudFileError, PointCloud, _fail, _first_line
 
 CHUNK = 1_000_000  # points a chunk (a multiple of LAZ's 50,000-point chunks)
@@ -30,12 +35,17 @@ class Streamed:
     """A cloud whose records stay in the file: its coordinates, and how to write it again."""
 
     path: Path
-    points: np.ndarray  # (N, 3) float64
+    points: np.ndarray  # (N, 3) float64 (a read-only memory map when spilled)
     attribute_names: list[str]
     sensors: np.ndarray | None = None  # (N, 3) float64 when sensor_dims were asked for
     notes: list[str] = field(default_factory=list)
     # (output file, its path, the new attributes) -> notes: writes the whole output
     _write: Callable[[BinaryIO, Path, dict[str, np.ndarray]], list[str]] | None = None
+
+    @property
+    def spilled(self) -> bool:
+        """Whether the coordinates are in a spill file (memory-mapped) rather than memory."""
+        return isinstance(self.points, np.memmap)
 
     def write(self, output: str | os.PathLike, new: dict[str, np.ndarray]) -> list[str]:
         """Write ``output`` atomically: the input's records, a chunk at a time, with ``new``
@@ -45,14 +55,16 @@ class Streamed:
 
 
 def open_streamed(path: str | os.PathLike, output: str | os.PathLike, new_names: list[str],
-                  sensor_dims: tuple[str, str, str] | None, *, ascii: bool = False
-                  ) -> Streamed | None:
+                  sensor_dims: tuple[str, str, str] | None, *, ascii: bool = False,
+                  spill: Spill | None = None) -> Streamed | None:
     """The input read for streaming, or ``None`` where the whole-cloud path applies: another
     output format, ASCII input or output, a PLY whose vertices follow an element with lists, a
     Fortran-ordered or long double NPY, a LAS input whose existing ``nx ny nz`` (or
     ``confidence``) is not a plain float extra dimension, or whose extra dimension is named x, y
     or z. ``new_names``: the attributes the output adds (they replace the input's of those
-    names). Raises CloudFileError as :func:`fileio.read_cloud` would."""
+    names). ``spill``: where a cloud of more than ``spill.above`` points keeps its coordinates
+    and sensors (files, memory-mapped). Raises CloudFileError as :func:`fileio.read_cloud`
+    would."""
     if not ENABLED:
         return None
     fmt, out_fmt = fileio.format_of(path), fileio.format_of(output)
@@ -63,10 +75,10 @@ def open_streamed(path: str | os.PathLike, output: str | os.PathLike, new_names:
         if not path.is_file():
             return None  # read_cloud gives its error
         if fmt == "las":
-            return _open_las(path, new_names, sensor_dims)
+            return _open_las(path, new_names, sensor_dims, spill)
         if fmt == "ply":
-            return None if ascii else _open_ply(path, new_names, sensor_dims)
-        return _open_npy(path, sensor_dims)
+            return None if ascii else _open_ply(path, new_names, sensor_dims, spill)
+        return _open_npy(path, sensor_dims, spill)
     except OSError as exc:
         raise _fail(path, exc.strerror or _first_line(exc)) from None
 
@@ -87,9 +99,38 @@ def _ranges(count: int) -> Iterator[tuple[int, int]]:
         yield start, min(start + CHUNK, count)
 
 
+class _Rows:
+    """An (N, 3) float64 array filled in order, a chunk at a time: in memory (``preallocate``:
+    one array, else the chunks joined at the end), or in a spill file when ``spill`` takes a
+    cloud of ``count`` points (then memory-mapped once complete)."""
+
+    def __init__(self, count: int, spill: Spill | None, name: str, *, preallocate: bool = True):
+        self._file = spill.rows(name, count) if spill is not None and spill.wants(count) else None
+        self._array = np.empty((count, 3)) if self._file is None and preallocate else None
+        self._parts: list[np.ndarray] = []
+        self._done = 0
+
+    def put(self, block: np.ndarray) -> None:
+        if self._file is not None:
+            self._file.put(block)
+        elif self._array is not None:
+            self._array[self._done:self._done + len(block)] = block
+        else:
+            self._parts.append(np.asarray(block, dtype=np.float64))
+        self._done += len(block)
+
+    def array(self) -> np.ndarray:
+        if self._file is not None:
+            return self._file.mapped()
+        if self._array is not None:
+            return self._array
+        return np.concatenate(self._parts) if len(self._parts) != 1 else self._parts[0]
+
+
 # ---------------------------------------------------------------------------------------- LAS
 
-def _open_las(path: Path, new_names: list[str], sensor_dims) -> Streamed | None:
+def _open_las(path: Path, new_names: list[str], sensor_dims, spill: Spill | None
+              ) -> Streamed | None:
     laspy = fileio._laspy(path, "reading")
     fileio._check_las_vlr_counts(path)
     try:
@@ -110,18 +151,18 @@ def _open_las(path: Path, new_names: list[str], sensor_dims) -> Streamed | None:
                      if n not in ("X", "Y", "Z") and dims[n].num_elements == 1]
             _check_sensor_names(path, names, sensor_dims)  # a missing name fails first
             count = header.point_count
-            points = np.empty((count, 3)) if not header.are_points_compressed else None
-            parts, sensor_parts, done = [], [], 0
+            # A compressed file's count is not bounded by its size: no array of it up front.
+            point_rows = _Rows(count, spill, "points",
+                               preallocate=not header.are_points_compressed)
+            sensor_rows = None if sensor_dims is None else _Rows(count, spill, "sensors",
+                                                                  preallocate=False)
+            done = 0
             for chunk in reader.chunk_iterator(CHUNK):
                 m = min(len(chunk), count - done)
-                xyz = np.column_stack([np.asarray(chunk.x)[:m], np.asarray(chunk.y)[:m],
-                                       np.asarray(chunk.z)[:m]])
-                if points is not None:
-                    points[done:done + m] = xyz
-                else:
-                    parts.append(xyz)
-                if sensor_dims is not None:
-                    sensor_parts.append(np.column_stack(
+                point_rows.put(np.column_stack([np.asarray(chunk.x)[:m],
+                                                np.asarray(chunk.y)[:m], np.asarray(chunk.z)[:m]]))
+                if sensor_rows is not None:
+                    sensor_rows.put(np.column_stack(
                         [np.asarray(chunk[n], dtype=np.float64)[:m] for n in sensor_dims]))
                 done += m
                 if done == count:
@@ -133,11 +174,8 @@ def _open_las(path: Path, new_names: list[str], sensor_dims) -> Streamed | None:
         raise
     except BaseException as exc:  # as fileio._read_las: laspy's and lazrs's assorted errors
         raise _fail(path, f"unreadable LAS file ({_first_line(exc)})") from None
-    if points is None:
-        points = np.concatenate(parts) if len(parts) != 1 else parts[0]
-    sensors = None
-    if sensor_dims is not None:
-        sensors = np.concatenate(sensor_parts) if len(sensor_parts) != 1 else sensor_parts[0]
+    points = point_rows.array()
+    sensors = None if sensor_rows is None else sensor_rows.array()
 
     def write(f: BinaryIO, out: Path, new: dict[str, np.ndarray]) -> list[str]:
         return _write_las(laspy, path, header, unkept, f, out, new)
@@ -192,7 +230,8 @@ def _write_las(laspy: Any, path: Path, header: Any, unkept: list[str], f: Binary
 
 # ---------------------------------------------------------------------------------------- PLY
 
-def _open_ply(path: Path, new_names: list[str], sensor_dims) -> Streamed | None:
+def _open_ply(path: Path, new_names: list[str], sensor_dims, spill: Spill | None
+              ) -> Streamed | None:
     with open(path, "rb") as f:
         fmt, elements, _, comments = fileio._read_ply_header(f, path)
         start = f.tell()
@@ -229,15 +268,15 @@ def _open_ply(path: Path, new_names: list[str], sensor_dims) -> Streamed | None:
             del mm
 
     _check_sensor_names(path, attr_names, sensor_dims)
-    points = np.empty((count, 3))
-    sensor = None if sensor_dims is None else np.empty((count, 3))
+    point_rows = _Rows(count, spill, "points")
+    sensor_rows = None if sensor_dims is None else _Rows(count, spill, "sensors")
     for lo, hi in _ranges(count):
         cols = rows(lo, hi)
-        for i, c in enumerate("xyz"):
-            points[lo:hi, i] = cols[c].astype(np.float64)
-        if sensor is not None:
-            for i, n in enumerate(sensor_dims):
-                sensor[lo:hi, i] = cols[n].astype(np.float64)
+        point_rows.put(np.column_stack([cols[c].astype(np.float64) for c in "xyz"]))
+        if sensor_rows is not None:
+            sensor_rows.put(np.column_stack([cols[n].astype(np.float64) for n in sensor_dims]))
+    points = point_rows.array()
+    sensor = None if sensor_rows is None else sensor_rows.array()
     notes = [f"dropped PLY element '{el.name}' ({el.count} items): only points are written"
              for el in elements if el is not vertex]
 
@@ -256,7 +295,7 @@ def _open_ply(path: Path, new_names: list[str], sensor_dims) -> Streamed | None:
 
 # ---------------------------------------------------------------------------------------- NPY
 
-def _open_npy(path: Path, sensor_dims) -> Streamed | None:
+def _open_npy(path: Path, sensor_dims, spill: Spill | None) -> Streamed | None:
     with open(path, "rb") as f:
         if f.read(6) != b"\x93NUMPY":
             return None  # the whole-cloud reader's error
@@ -282,13 +321,15 @@ def _open_npy(path: Path, sensor_dims) -> Streamed | None:
             del mm
 
     _check_sensor_names(path, names, sensor_dims)
-    points = np.empty((count, 3))
-    sensor = None if sensor_dims is None else np.empty((count, 3))
+    point_rows = _Rows(count, spill, "points")
+    sensor_rows = None if sensor_dims is None else _Rows(count, spill, "sensors")
     for lo, hi in _ranges(count):
         r = rows(lo, hi)
-        points[lo:hi] = r[:, :3]
-        if sensor is not None:
-            sensor[lo:hi] = r[:, [names.index(n) + 3 for n in sensor_dims]]
+        point_rows.put(r[:, :3])
+        if sensor_rows is not None:
+            sensor_rows.put(r[:, [names.index(n) + 3 for n in sensor_dims]])
+    points = point_rows.array()
+    sensor = None if sensor_rows is None else sensor_rows.array()
 
     def write(f: BinaryIO, out: Path, new: dict[str, np.ndarray]) -> list[str]:
         for lo, hi in _ranges(count):

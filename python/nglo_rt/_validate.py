@@ -25,15 +25,29 @@ def as_points(array: Any, name: str = "points") -> np.ndarray:
         raise ValueError(f"{name} must have shape (N, 3), got shape {a.shape}")
     if a.shape[0] == 0:
         raise ValueError(f"{name} is empty: shape {a.shape}; at least one point is needed")
-    a = np.ascontiguousarray(a, dtype=np.float64)
-    finite = np.isfinite(a).all(axis=1)
-    if not finite.all():
-        bad = np.flatnonzero(~finite)
+    a = np.ascontiguousarray(a, dtype=np.float64)  # a float64 memory map stays one (no copy)
+    count, first = nonfinite_rows(a)
+    if count:
         raise ValueError(
-            f"{name} contains non-finite values (NaN or inf) in {bad.size} row(s), "
-            f"first at row {bad[0]}"
+            f"{name} contains non-finite values (NaN or inf) in {count} row(s), "
+            f"first at row {first}"
         )
     return a
+
+
+CHECK_ROWS = 1 << 20  # rows checked at a time: the check's temporaries stay a few MB
+
+
+def nonfinite_rows(a: np.ndarray) -> tuple[int, int]:
+    """``(rows holding a NaN or inf, the first of them or -1)`` of an ``(N, k)`` array, a block
+    of rows at a time (so that a memory-mapped cloud is never copied whole)."""
+    count, first = 0, -1
+    for lo in range(0, a.shape[0], CHECK_ROWS):
+        bad = np.flatnonzero(~np.isfinite(a[lo:lo + CHECK_ROWS]).all(axis=1))
+        if bad.size and first < 0:
+            first = lo + int(bad[0])
+        count += int(bad.size)
+    return count, first
 
 
 def as_count(value: Any, name: str, *, low: int, high: int | None = None) -> int:

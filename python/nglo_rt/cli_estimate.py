@@ -23,13 +23,17 @@ from typing import TextIO
 import numpy as np
 
 from . import _stream, fileio
-from .estimate import NormalEstimator
+from ._spill import Spill
+from ._validate import nonfinite_rows
+from .estimate import DEFAULT_TILE_POINTS, NormalEstimator
+from .estimate import NormalEstimator as _OwnEstimator  # whatever a test puts in its place
 from .orient import EstimateInfo
 
 PROG = "nglo-rt estimate"
 ORIENT_WORDS = ("auto", "outward", "up")
 VALUE_OPTIONS = ("--orient", "--viewpoint")  # options whose value may start with '-'
 SCANS = "--viewpoint gives the most reliable side for scans"
+OUT_OF_CORE_NOTE = ", out of core: coordinates and normals in temporary files"  # the tiles note's
 
 
 class _UsageError(Exception):
@@ -212,10 +216,10 @@ def _sensor_positions(cloud: fileio.PointCloud, names: Sequence[str], path: str)
 
 
 def _finite_sensors(sensors: np.ndarray, path: str) -> np.ndarray:
-    bad = np.flatnonzero(~np.isfinite(sensors).all(axis=1))
-    if bad.size:
-        raise fileio.CloudFileError(f"{path}: --sensor-dims: {bad.size} point(s) have a NaN or "
-                                    f"infinite sensor position, the first is point {bad[0]}")
+    count, first = nonfinite_rows(sensors)
+    if count:
+        raise fileio.CloudFileError(f"{path}: --sensor-dims: {count} point(s) have a NaN or "
+                                    f"infinite sensor position, the first is point {first}")
     return sensors
 
 
@@ -290,25 +294,78 @@ def _estimate(args: argparse.Namespace, points: np.ndarray, side: dict,
         normals, info = out
         return normals, None, info
     except ValueError as exc:  # the library's messages name the argument, e.g. "points: ..."
-        message = str(exc).removeprefix("points: ").replace("refine=False needs only", "with --no-refine it needs only")
-        raise fileio.CloudFileError(f"{args.input}: {message}") from None
+        raise _file_error(args, exc) from None
+
+
+def _file_error(args: argparse.Namespace, exc: ValueError) -> fileio.CloudFileError:
+    message = str(exc).removeprefix("points: ").replace("refine=False needs only", "with --no-refine it needs only")
+    return fileio.CloudFileError(f"{args.input}: {message}")
+
+
+def _estimate_out_of_core(args: argparse.Namespace, points: np.ndarray, side: dict,
+                          est: NormalEstimator, spill: Spill
+                          ) -> tuple[np.ndarray, np.ndarray | None, EstimateInfo]:
+    """:func:`_estimate` for spilled coordinates (a memory map): the tiles one at a time, each
+    gathered from the map, the normals (and confidence) written into memory maps in ``spill``.
+    The same bits as ``est.estimate(points, tile_points=...)``."""
+    from .tiled import TiledEstimate
+
+    n = points.shape[0]
+    out = spill.array("normals", (n, 3))
+    confidence_out = spill.array("confidence", (n,)) if args.confidence else None
+    try:
+        job = TiledEstimate(points, **side, seed=est.seed, return_confidence=args.confidence,
+                            return_info=True, tile_points=args.tile_points, out=out,
+                            confidence_out=confidence_out, _est=est)
+        result = job.run()
+    except ValueError as exc:
+        raise _file_error(args, exc) from None
+    return result if args.confidence else (result[0], None, result[1])
+
+
+def _spills(estimator: object) -> bool:
+    """Whether a big streamed cloud may go out of core with this estimator: this process's own
+    NormalEstimator (``None``: one made here), not a cluster's (its tiles are Dask tasks)."""
+    if estimator is None:
+        return NormalEstimator is _OwnEstimator  # not a test's stand-in
+    return isinstance(estimator, _OwnEstimator)
 
 
 def _run(args: argparse.Namespace, progress: Progress,
          estimator: NormalEstimator | None = None) -> int:
     """Estimate ``args.input`` into ``args.output``; returns the number of points."""
+    return _estimate_file(args, progress, estimator)[0]
+
+
+def _estimate_file(args: argparse.Namespace, progress: Progress,
+                   estimator: NormalEstimator | None = None,
+                   temp_dir: str | os.PathLike | None = None) -> tuple[int, EstimateInfo, bool]:
+    """Estimate ``args.input`` into ``args.output``: ``(points, info, out of core)``. A
+    streamed cloud of more than the tile limit goes out of core: its temporary files are in
+    ``temp_dir`` (default: beside the output) and removed however this ends."""
     fileio.format_of(args.input)  # unknown formats fail before any work
     # The input is never overwritten, nor a write-protected file: checked before reading.
     fileio.check_writable(args.output, source=args.input)
     if args.ascii and fileio.format_of(args.output) != "ply":
         progress.note("--ascii only applies to .ply output; ignored")
+    limit = getattr(args, "tile_points", None)
+    if limit is None:
+        limit = int(getattr(estimator, "tile_points", DEFAULT_TILE_POINTS))
+    with Spill(args.output, above=limit if _spills(estimator) else 0,
+               directory=temp_dir) as spill:
+        return _estimate_into(args, progress, estimator, spill)
 
+
+def _estimate_into(args: argparse.Namespace, progress: Progress,
+                   estimator: NormalEstimator | None, spill: Spill
+                   ) -> tuple[int, EstimateInfo, bool]:
     new_names = ["nx", "ny", "nz"] + (["confidence"] if args.confidence else [])
     with progress.stage(f"reading {args.input}") as details:
         # Streamed where the formats allow: only x y z (and the sensor attributes) are read now,
-        # the other records when the output is written (docs/cli.md, "Large files").
+        # the other records when the output is written (docs/cli.md, "Large files"); above the
+        # tile limit into temporary files rather than memory (out of core).
         cloud = _stream.open_streamed(args.input, args.output, new_names, args.sensor_dims,
-                                      ascii=args.ascii)
+                                      ascii=args.ascii, spill=spill)
         if cloud is None:
             cloud = fileio.read_cloud(args.input)
             names = list(cloud.attributes)
@@ -317,20 +374,27 @@ def _run(args: argparse.Namespace, progress: Progress,
         details.append(f"{len(cloud.points)} points")
     for note in cloud.notes:
         progress.note(note)
-    bad = np.flatnonzero(~np.isfinite(cloud.points).all(axis=1))
-    if bad.size:
-        raise fileio.CloudFileError(f"{args.input}: {bad.size} point(s) have NaN or infinite "
-                                    f"coordinates, the first is point {bad[0]}")
+    count, first = nonfinite_rows(cloud.points)
+    if count:
+        raise fileio.CloudFileError(f"{args.input}: {count} point(s) have NaN or infinite "
+                                    f"coordinates, the first is point {first}")
 
     side = _side(args, cloud)  # a missing --sensor-dims attribute fails before the long work
 
     mode = "refined" if args.refine else "no refinement"
-    with progress.stage(f"estimating normals ({mode})"):
-        normals, confidence, info = _estimate(args, cloud.points, side, estimator)
+    out_of_core = isinstance(cloud, _stream.Streamed) and cloud.spilled
+    with progress.stage(f"estimating normals ({mode}{', out of core' if out_of_core else ''})"):
+        if out_of_core:
+            est = estimator or _new_estimator(args.threads, args.seed, args.refine)
+            normals, confidence, info = _estimate_out_of_core(args, cloud.points, side, est,
+                                                              spill)
+        else:
+            normals, confidence, info = _estimate(args, cloud.points, side, estimator)
     progress.note(_side_note(info, args), topic="orientation")
     if info.tiles > 1:
+        where = OUT_OF_CORE_NOTE if out_of_core else ""
         progress.note(f"estimated in {info.tiles} spatial tiles (the largest {info.largest_tile} "
-                      f"points with its overlap margin; --tile-points)", topic="tiles")
+                      f"points with its overlap margin; --tile-points){where}", topic="tiles")
 
     # New normals (and confidence) replace any the input had, then the other attributes follow.
     replaced = {"nx", "ny", "nz"} | ({"confidence"} if confidence is not None else set())
@@ -354,7 +418,7 @@ def _run(args: argparse.Namespace, progress: Progress,
                 f"{args.output}: cannot write ({exc.strerror or exc})") from None
     for note in notes:
         progress.note(note)
-    return len(cloud.points)
+    return len(cloud.points), info, out_of_core
 
 
 def error_line(exc: BaseException) -> str:
