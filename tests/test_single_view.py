@@ -80,6 +80,21 @@ def test_single_view_faces_its_sensor(sensor):
     assert (np.sum(normals * truth, axis=1) > 0).mean() >= 0.99
 
 
+def test_refined_normals_keep_the_rule_decided_on_ngl_field():
+    # Auto decides an open cloud's rule (sheet pass, bulge, view test) on NGL's field, whatever
+    # GVO does to the directions; the refined normals then face the sensor point by point.
+    sensor = (-2.0, -2.0, 3.0)
+    pts, truth = _range_view(sensor)
+    _, coarse = nglo_rt.estimate(pts, refine=False, num_threads=2, return_info=True)
+    normals, info = nglo_rt.estimate(pts, num_threads=2, return_info=True)
+    assert info.side == coarse.side == "view"
+    assert info.sheet_turned == coarse.sheet_turned
+    assert info.turned >= coarse.turned
+    facing = np.sum(normals * (np.asarray(sensor) - pts), axis=1) > 0
+    assert facing.mean() >= 0.995
+    assert (np.sum(normals * truth, axis=1) > 0).mean() >= 0.99
+
+
 def test_view_rule_is_rotation_and_scale_invariant():
     sensor = np.array([-2.0, -2.0, 3.0])
     pts, truth = _range_view(sensor, res=120)

@@ -140,7 +140,8 @@ EstimateInfo Estimator::estimate(const double* points, std::size_t n, const Esti
   }
   detail::check_interrupt();
   clock.lap();
-  detail::apply_side_rule(points, n, index, s.threads, o, normals, info);
+  detail::apply_side_rule(points, n, index, s.threads, o, normals, info,
+                          s.gvo ? coarse.data() : nullptr);
   info.seconds.side = clock.lap();
   info.seconds.total = total.lap();
   return info;

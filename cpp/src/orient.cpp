@@ -101,7 +101,7 @@ std::vector<std::uint32_t> consistent_sheets(const KnnIndex& index, int threads,
 }  // namespace
 
 void face_single_view(const KnnIndex& layers, int threads, float* normals, std::size_t n,
-                      EstimateInfo& info) {
+                      EstimateInfo& info, double* direction) {
   double mean[3] = {0, 0, 0};
   for (std::size_t i = 0; i < n; ++i)
     for (int d = 0; d < 3; ++d) mean[d] += normals[3 * i + d];
@@ -110,6 +110,8 @@ void face_single_view(const KnnIndex& layers, int threads, float* normals, std::
   const double dir[3] = {mean[0] / len, mean[1] / len, mean[2] / len};
   if (two_layer_share(layers, threads, dir) > kSingleViewLayers) return;
   info.side = SideRule::View;
+  if (direction != nullptr)
+    for (int d = 0; d < 3; ++d) direction[d] = dir[d];
   info.turned = face_targets(n, [&dir](std::size_t, double* t) {
     for (int d = 0; d < 3; ++d) t[d] = dir[d];
   }, normals);
@@ -119,8 +121,28 @@ namespace {
 
 // The side rules; `index` null for a tiled cloud (no whole-cloud index: no sheet pass, whose work
 // each tile did, and the bulge of the cloud as one part).
+// Auto's rules for an open cloud: the sheet pass, then up for a terrain-like cloud, else the
+// bulge and single-view rules (the view's direction into view_dir when it applies).
+void open_rule(const double* points, std::size_t n, const KnnIndex* index, int threads,
+               float* normals, EstimateInfo& info, double* view_dir) {
+  info.vertical_share = vertical_share(normals, n);
+  const std::vector<std::uint32_t> part =
+      index ? consistent_sheets(*index, threads, normals, info) : std::vector<std::uint32_t>();
+  if (info.vertical_share >= kTerrainShare) {
+    info.side = SideRule::Up;
+    info.turned = face_targets(n, [](std::size_t, double* t) {
+      t[0] = 0, t[1] = 0, t[2] = 1;
+    }, normals, kClearlyDown);
+  } else {
+    info.side = SideRule::Bulge;
+    face_bulge(points, n, part, normals);
+    if (index) face_single_view(*index, threads, normals, n, info, view_dir);
+  }
+}
+
 void side_rule(const double* points, std::size_t n, const KnnIndex* index, int threads,
-               const EstimateOptions& options, float* normals, EstimateInfo& info) {
+               const EstimateOptions& options, float* normals, EstimateInfo& info,
+               const float* field) {
   info.vertical_share = vertical_share(normals, n);
   info.turned = 0;
   auto sheets = [&] {
@@ -156,29 +178,46 @@ void side_rule(const double* points, std::size_t n, const KnnIndex* index, int t
     info.side = SideRule::Outward;
     return;
   }
-  const std::vector<std::uint32_t> part = sheets();
-  if (info.vertical_share >= kTerrainShare) {
-    info.side = SideRule::Up;
-    info.turned = face_targets(n, [](std::size_t, double* t) {
+  if (field == nullptr) {
+    open_rule(points, n, index, threads, normals, info, nullptr);
+    return;
+  }
+  // The rule is decided on NGL's field, whose sides the refined normals were given: the sheet
+  // pass links patches by how their normals agree, and sharper refined normals across thin parts
+  // (legs, ears) split and turned parts that NGL's smoother field keeps together (one view of a
+  // thin-legged shape came out half inside-out). Its turns carry over point by point; the per-point
+  // facing of the up and view rules then runs on the refined normals, which are closer to the
+  // truth where a surface is seen at a grazing angle.
+  std::vector<float> decided(field, field + 3 * n);
+  double view_dir[3] = {0, 0, 0};
+  open_rule(points, n, index, threads, decided.data(), info, view_dir);
+  for (std::size_t i = 0; i < n; ++i) {
+    float* v = normals + 3 * i;
+    const float* u = decided.data() + 3 * i;
+    if (double(v[0]) * u[0] + double(v[1]) * u[1] + double(v[2]) * u[2] < 0)
+      for (int d = 0; d < 3; ++d) v[d] = -v[d];
+  }
+  if (info.side == SideRule::Up)
+    info.turned += face_targets(n, [](std::size_t, double* t) {
       t[0] = 0, t[1] = 0, t[2] = 1;
     }, normals, kClearlyDown);
-  } else {
-    info.side = SideRule::Bulge;
-    face_bulge(points, n, part, normals);
-    if (index) face_single_view(*index, threads, normals, n, info);
-  }
+  else if (info.side == SideRule::View)
+    info.turned += face_targets(n, [&view_dir](std::size_t, double* t) {
+      for (int d = 0; d < 3; ++d) t[d] = view_dir[d];
+    }, normals);
 }
 
 }  // namespace
 
 void apply_side_rule(const double* points, std::size_t n, const KnnIndex& index, int threads,
-                     const EstimateOptions& options, float* normals, EstimateInfo& info) {
-  side_rule(points, n, &index, threads, options, normals, info);
+                     const EstimateOptions& options, float* normals, EstimateInfo& info,
+                     const float* field) {
+  side_rule(points, n, &index, threads, options, normals, info, field);
 }
 
 void apply_tiled_side_rule(const double* points, std::size_t n, const EstimateOptions& options,
                            float* normals, EstimateInfo& info) {
-  side_rule(points, n, nullptr, 1, options, normals, info);
+  side_rule(points, n, nullptr, 1, options, normals, info, nullptr);
 }
 
 }  // namespace nglo::detail

@@ -17,9 +17,13 @@ namespace nglo::detail {
 // at grazing angles keep the field's side. Under these rules and for open clouds under
 // Orient::Auto the field is first made consistent across each connected sheet (sheets.hpp;
 // `index` holds the points, any scale); then an open terrain-like cloud faces up, and any other
-// open cloud the side it bulges to (see face_bulge in orient.cpp).
+// open cloud the side it bulges to (see face_bulge in orient.cpp). When `field` is given (n x 3,
+// NGL's normals, whose sides refined `normals` were given), Auto decides an open cloud's rule on
+// it and carries its turns over to `normals` point by point; the up and view rules' per-point
+// facing then runs on `normals` (info.turned counts both passes).
 void apply_side_rule(const double* points, std::size_t n, const KnnIndex& index, int threads,
-                     const EstimateOptions& options, float* normals, EstimateInfo& info);
+                     const EstimateOptions& options, float* normals, EstimateInfo& info,
+                     const float* field = nullptr);
 
 // The side rule of a tiled cloud, on the whole cloud once its tiles' sides agree (each tile's
 // sheets already made consistent where the rule asks for it, estimator.cpp): the rules of
@@ -35,9 +39,10 @@ void apply_tiled_side_rule(const double* points, std::size_t n, const EstimateOp
 // n normals (single_view.hpp; `layers` indexes the cloud's points or a uniform sample of them,
 // any scale), each normal facing away from that direction by more than kGrazing is turned round
 // (the sensor's rays spread around the mean direction, so normals near grazing keep the field's
-// side), and info.side becomes View. Otherwise nothing changes.
+// side), and info.side becomes View (and `direction`, if not null, receives the view's unit
+// direction). Otherwise nothing changes.
 void face_single_view(const KnnIndex& layers, int threads, float* normals, std::size_t n,
-                      EstimateInfo& info);
+                      EstimateInfo& info, double* direction = nullptr);
 
 // A cloud encloses an inside when at least this share of the ray-parity check's rays decide.
 // Closed benchmark and training clouds decide 63-100 % of their rays; open sheets, single range
