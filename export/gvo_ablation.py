@@ -7,9 +7,10 @@ fit is needed, since the guided fits ignore the signs).
 
 Rows: NGL's own normal (its multi-scale PCA rule, no network), the best single fit per category (an oracle
 no single setting reaches), the shipped design, and one change each: argmin of the predicted
-angles instead of the blend, fewer scales (largest 256 or 128 neighbours), no agreement
-features between candidates, no context (each candidate judged alone), the angle loss alone,
-and the candidate kinds alone (plain fits only: the design before guided fits; guided only).
+angles instead of the blend, no jets (plane fits only: the design before jets), fewer scales
+(largest 256 or 128 neighbours, with the jets among them), no agreement features between
+candidates, no context (each candidate judged alone), the angle loss alone, and the plane kinds
+alone (plain fits and jets: the design before guided fits; guided fits and jets).
 The guides are NGL's normal directions (its multi-scale PCA axis), as in training and at
 inference.
 """
@@ -26,33 +27,42 @@ import torch
 from nglo_rt import _core
 from nglo_rt.bench import datasets
 
-from .gvo_data import FIELDS, ScaleSet, add_examples, cached_scale_set
+from .gvo_data import (FIELDS, SCAN_CATEGORIES, ScaleSet, add_examples, cached_scale_set,
+                       cached_smooth_set, joined)
 from .gvo_model import GvoNet, GvoShape
 from .gvo_train import VAL_SHAPES, fit, split_held_out
 
 S = len(_core.GVO_DEFAULTS["scales"])
+JETS = tuple(_core.GVO_DEFAULTS["jet_scales"])
 OWN = _core.GVO_DEFAULTS["features"] - _core.GVO_DEFAULTS["candidates"] + 1  # before the pairwise terms
 BOTH = "both"
-# (label, scales kept, kinds, agreement features, context, loss weights, selection)
+# (label, scales kept, kinds, agreement features, context, loss weights, selection, jets)
 VARIANTS = (
-    ("shipped: 6 scales (16-512) x plain + guided, blend", 6, BOTH, True, True, (0.5, 1.0, 1.0), "blend"),
-    ("argmin of predicted angles", 6, BOTH, True, True, (0.5, 1.0, 1.0), "argmin"),
-    ("plain fits only (no guides)", 6, "plain", True, True, (0.5, 1.0, 1.0), "blend"),
-    ("guided fits only", 6, "guided", True, True, (0.5, 1.0, 1.0), "blend"),
-    ("5 scales (16-256)", 5, BOTH, True, True, (0.5, 1.0, 1.0), "blend"),
-    ("4 scales (16-128, NGL's)", 4, BOTH, True, True, (0.5, 1.0, 1.0), "blend"),
-    ("no agreement features", 6, BOTH, False, True, (0.5, 1.0, 1.0), "blend"),
-    ("no context (candidates judged alone)", 6, BOTH, True, False, (0.5, 1.0, 1.0), "blend"),
-    ("angle loss only", 6, BOTH, True, True, (1.0, 0.0, 0.0), "blend"),
+    ("shipped: 6 scales (16-512) x plain + guided, 4 jets (32-256), blend", 6, BOTH, True, True, (0.5, 1.0, 1.0), "blend", True),
+    ("argmin of predicted angles", 6, BOTH, True, True, (0.5, 1.0, 1.0), "argmin", True),
+    ("no jets (plane fits only)", 6, BOTH, True, True, (0.5, 1.0, 1.0), "blend", False),
+    ("plain fits and jets only (no guides)", 6, "plain", True, True, (0.5, 1.0, 1.0), "blend", True),
+    ("guided fits and jets only", 6, "guided", True, True, (0.5, 1.0, 1.0), "blend", True),
+    ("5 scales (16-256)", 5, BOTH, True, True, (0.5, 1.0, 1.0), "blend", True),
+    ("4 scales (16-128, NGL's)", 4, BOTH, True, True, (0.5, 1.0, 1.0), "blend", True),
+    ("no agreement features", 6, BOTH, False, True, (0.5, 1.0, 1.0), "blend", True),
+    ("no context (candidates judged alone)", 6, BOTH, True, False, (0.5, 1.0, 1.0), "blend", True),
+    ("angle loss only", 6, BOTH, True, True, (1.0, 0.0, 0.0), "blend", True),
 )
 
 
-def keep(ss: ScaleSet, scales: int, kinds: str, agreement: bool) -> ScaleSet:
-    """The candidates of the first ``scales`` scales of the given kinds (plain, guided or both),
-    with the pairwise agreement terms among them kept or dropped; plain-only drops the guide
-    features too (the design without guides)."""
+def kept_jets(scales: int, jets: bool) -> tuple:
+    """The jet scales within the first ``scales`` scales (none without jets)."""
+    return tuple(k for k in JETS if jets and k <= GvoShape.scales[scales - 1])
+
+
+def keep(ss: ScaleSet, scales: int, kinds: str, agreement: bool, jets: bool = True) -> ScaleSet:
+    """The candidates of the first ``scales`` scales of the given kinds (plain, guided or both)
+    and the jets among those scales (or none), with the pairwise agreement terms among them kept
+    or dropped; plain-only drops the guide features too (the design without guides)."""
     plain, guided = list(range(scales)), list(range(S, S + scales))
     cands = {"plain": plain, "guided": guided, BOTH: plain + guided}[kinds]
+    cands += [2 * S + JETS.index(k) for k in kept_jets(scales, jets)]
     own = list(range(5)) if kinds == "plain" else list(range(OWN))
     cols = []
     for c in cands:  # candidate c's block lists the other candidates t != c in order
@@ -108,8 +118,11 @@ def main(argv=None) -> int:
     ap.add_argument("--data-cache", default="export/runs/examples.npz")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
-    data = cached_scale_set(Path(args.data_cache), per_cloud=1200, seed=args.seed, mesh_dir=None,
-                            threads=args.threads)
+    cache = Path(args.data_cache)
+    data = cached_scale_set(cache, per_cloud=1200, seed=args.seed, mesh_dir=None,
+                            threads=args.threads, scans=True)
+    data = joined(data, cached_smooth_set(cache.with_name(cache.stem + "_smooth.npz"), per_cloud=1200,
+                                          seed=args.seed, threads=args.threads))
     train_all, val_all = split_held_out(data)  # the held-out column: their closed clouds
     t = time.time()
     bench_all = bench_set(args.threads)
@@ -122,16 +135,18 @@ def main(argv=None) -> int:
         print(label, rows[-1][1], np.mean(list(b.values())), flush=True)
 
     add("NGL's own normal (multi-scale PCA, no network)", val_all.ngl_errors(), bench_all.ngl_errors())
-    for label, scales, kinds, agreement, context, weights, selection in VARIANTS:
-        train, val, bench = (keep(s, scales, kinds, agreement) for s in (train_all, val_all, bench_all))
-        shape = GvoShape(scales=GvoShape.scales[:scales], guided=kinds == BOTH,
+    for label, scales, kinds, agreement, context, weights, selection, jets in VARIANTS:
+        train, val, bench = (keep(s, scales, kinds, agreement, jets) for s in (train_all, val_all, bench_all))
+        shape = GvoShape(scales=GvoShape.scales[:scales], guided=kinds == BOTH, jets=kept_jets(scales, jets),
                          features=train.features.shape[-1], context=context)
         flat = train.features.reshape(-1, shape.features).astype(np.float64)
         torch.manual_seed(args.seed)
         net = GvoNet(shape, mean=flat.mean(0), std=flat.std(0) + 1e-6)
         opt = torch.optim.Adam(net.parameters(), lr=2e-3)
         gen = torch.Generator().manual_seed(args.seed)
-        fit(net, opt, gen, train, steps=args.steps, batch=512, lr=2e-3, loss_weights=weights)
+        scan = np.where(np.isin(train.category(), SCAN_CATEGORIES), 3.0, 1.0)  # as shipped
+        fit(net, opt, gen, train, steps=args.steps, batch=512, lr=2e-3, loss_weights=weights,
+            sample_weights=scan)
         net.eval()
         add(label, variant_errors(net, val, selection), variant_errors(net, bench, selection))
 
@@ -147,7 +162,7 @@ def main(argv=None) -> int:
     for label, v, b in rows:
         lines.append(f"| {label} | {v:.2f} | {np.mean([b[c] for c in cats]):.2f} | "
                      + " | ".join(f"{b[c]:.2f}" for c in cats) + " |")
-    lines.append("| best single fit (one scale, plain or guided) per category (oracle) |  | "
+    lines.append("| best single fit (one scale, plain, guided or jet) per category (oracle) |  | "
                  f"{np.mean(list(best_fixed.values())):.2f} | "
                  + " | ".join(f"{best_fixed[c]:.2f}" for c in cats) + " |")
     text = "\n".join(lines)

@@ -2,6 +2,7 @@
 
     python -m export.gvo_compare --old OLD.pt --new export/runs/gvo/gvo.pt --bench --out cmp.md
     python -m export.gvo_compare --bunny          # the installed pipeline on the real bunny views
+    python -m export.gvo_compare --sphere         # ... on noisy unit spheres, against PCA
 
 Model mode (``--old``/``--new``, PyTorch weights as written by ``export.gvo_train``; the ONNX
 graph is exported from them and matches them, tests/test_gvo_runtime.py): unoriented RMSE (deg)
@@ -16,6 +17,11 @@ Bunny mode (``--bunny``): ``nglo_rt.estimate(points)`` of whatever nglo_rt is im
 once per installed model) on each of the four Stanford bunny range images of the scan folder,
 every point, truth the nearest ``bun_zipper.ply`` triangle's normal (as ``nglo-rt bench scans``
 places and scores them); prints one JSON line per view.
+
+Sphere mode (``--sphere``): ``nglo_rt.estimate(points)`` of whatever nglo_rt is importable on
+20k points of the unit sphere with Gaussian noise sigma (0.005, 0.01, 0.02; seeds 2 and 0, the
+cloud of tests/test_gvo_runtime.py's check at sigma 0.01, seed 2) against the best of
+``nglo_rt.pca_normals`` at k = 16 ... 128; prints one JSON line per cloud.
 """
 
 from __future__ import annotations
@@ -106,6 +112,28 @@ def bunny(threads: int) -> int:
     return 0
 
 
+def sphere(threads: int) -> int:
+    import nglo_rt
+
+    for sigma in (0.005, 0.01, 0.02):
+        for seed in (2, 0):
+            rng = np.random.default_rng(seed)  # as tests/test_gvo_runtime.py's _sphere
+            truth = rng.normal(size=(20_000, 3))
+            truth /= np.linalg.norm(truth, axis=1, keepdims=True)
+            points = truth + sigma * rng.normal(size=truth.shape)
+
+            def rmse(n):
+                cos = np.abs((n * truth).sum(1)).clip(0, 1)
+                return float(np.degrees(np.sqrt(np.mean(np.arccos(cos) ** 2))))
+
+            pca = {k: rmse(nglo_rt.pca_normals(points, k=k)) for k in (16, 32, 64, 128)}
+            best = min(pca, key=pca.get)
+            print(json.dumps({"sigma": sigma, "seed": seed,
+                              "rmse_u": round(rmse(nglo_rt.estimate(points, num_threads=threads)), 3),
+                              "pca_best_k": best, "pca_rmse_u": round(pca[best], 3)}), flush=True)
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--old", help="weights of the first model (.pt)")
@@ -114,12 +142,15 @@ def main(argv=None) -> int:
     ap.add_argument("--bench", action="store_true", help="also the 120 benchmark clouds' evaluation points")
     ap.add_argument("--bench-cache", default=None, help="an .npz cache of the benchmark candidates")
     ap.add_argument("--bunny", action="store_true", help="bunny mode (see above)")
+    ap.add_argument("--sphere", action="store_true", help="sphere mode (see above)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--out", default=None, help="also write the tables (markdown) and a .json beside")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     if args.bunny:
         return bunny(args.threads)
+    if args.sphere:
+        return sphere(args.threads)
     nets = {"old": load_net(Path(args.old)), "new": load_net(Path(args.new))} if args.old else {
         "new": load_net(Path(args.new))}
     lines, res = held_out_table(nets, Path(args.data_cache), args.threads)

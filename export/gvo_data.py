@@ -26,7 +26,7 @@ import numpy as np
 from nglo_rt import _core
 from nglo_rt.bench import datasets
 
-FEATURES_VERSION = "guided-fits-unsigned-1"  # part of the cache key: bump when scale_fits changes
+FEATURES_VERSION = "guided-fits-unsigned-jets-1"  # part of the cache key: bump when scale_fits changes
 SCANS_VERSION = "virtual-scans-1"  # part of the cache key when scans=True: bump when the scans change
 
 #: Categories of the scan clouds (the second field of their names).
@@ -98,6 +98,76 @@ def build_scale_set(*, per_cloud: int, sizes: tuple[int, ...] = (100_000, 20_000
             add(name, points, normals, scan_rows(len(points), per_cloud, seed, name))
         log(f"  examples: terrains done ({len(names)} clouds)")
     return ScaleSet(*(np.concatenate(out[k]) for k in FIELDS), names)
+
+
+# --------------------------------------------------------------------------- smooth shapes
+
+#: Smooth closed shapes: random ellipsoids (axes 0.35-1 of the longest) with exact normals,
+#: area-uniform samples, Gaussian noise log-uniform from SMOOTH_NOISE[0] to SMOOTH_NOISE[1] of the
+#: bounding-box diagonal (none on a quarter of them). The training meshes are mostly detailed
+#: and sharp-edged; without these the network did not learn to trust the largest fits where a
+#: noisy surface is smooth at their scale.
+SMOOTH_SHAPES = 24
+SMOOTH_NOISE = (2e-4, 1e-2)
+SMOOTH_ROWS = 2.0  # example points per cloud point, relative to the closed clouds (as scans)
+SMOOTH_VERSION = "smooth-ellipsoids-2"  # part of the smooth examples' cache key
+
+
+def ellipsoid(n: int, axes: np.ndarray, rng: np.random.Generator):
+    """``n`` area-uniform points on the ellipsoid with semi-axes ``axes`` and their outward unit
+    normals: points of the unit sphere mapped by the axes, each kept with probability
+    proportional to the area the map gives it (|(u0 / a0, u1 / a1, u2 / a2)| a0 a1 a2)."""
+    pts, out = [], 0
+    limit = 1.0 / axes.min()
+    while out < n:
+        u = rng.normal(size=(2 * n, 3))
+        u /= np.linalg.norm(u, axis=1, keepdims=True)
+        keep = rng.uniform(0, limit, len(u)) < np.linalg.norm(u / axes, axis=1)
+        pts.append(u[keep] * axes)
+        out += int(keep.sum())
+    p = np.concatenate(pts)[:n]
+    normals = p / axes ** 2
+    return p, normals / np.linalg.norm(normals, axis=1, keepdims=True)
+
+
+def smooth_set(*, per_cloud: int, seed: int = 0, sizes: tuple[int, ...] = (100_000, 20_000),
+               threads: int = 2, log=print) -> ScaleSet:
+    """The examples of :func:`smooth_clouds`: SMOOTH_ROWS x per_cloud points per 100k points."""
+    out = {k: [] for k in FIELDS}
+    names: list[str] = []
+    for name, points, normals in smooth_clouds(seed=seed, sizes=sizes):
+        take = max(1, int(round(SMOOTH_ROWS * per_cloud * len(points) / 100_000)))
+        rng = np.random.default_rng(datasets.stable_seed(seed, "gvo-smooth-rows", name))
+        rows = np.sort(rng.choice(len(points), size=take, replace=False)).astype(np.int64)
+        add_examples(out, points, rows, normals, threads)
+        out["cloud"].append(np.full(len(rows), len(names), np.int32))
+        names.append(name)
+    log(f"  examples: smooth shapes done ({len(names)} clouds)")
+    return ScaleSet(*(np.concatenate(out[k]) for k in FIELDS), names)
+
+
+def joined(a: ScaleSet, b: ScaleSet) -> ScaleSet:
+    """The examples of a, then those of b (b's cloud numbers after a's)."""
+    fields = [np.concatenate([getattr(a, k), getattr(b, k) + (len(a.names) if k == "cloud" else 0)])
+              for k in FIELDS]
+    return ScaleSet(*fields, list(a.names) + list(b.names))
+
+
+def smooth_clouds(*, seed: int = 0, sizes: tuple[int, ...] = (100_000, 20_000)):
+    """Yields (name, points, normals) of every smooth shape at every size, in the frame of
+    ``load_cloud`` (bounding-box centre at 0, diagonal 1), noise added to the points only."""
+    rng = np.random.default_rng(datasets.stable_seed(seed, "gvo-smooth-shapes"))
+    for i in range(SMOOTH_SHAPES):
+        axes = np.array([1.0, *rng.uniform(0.35, 1.0, 2)])
+        noisy = i % 4 != 0
+        level = np.exp(rng.uniform(*np.log(SMOOTH_NOISE))) if noisy else 0.0
+        for size in sizes:
+            p, normals = ellipsoid(size, axes, rng)
+            diag = 2.0 * np.linalg.norm(axes)
+            p = p / diag
+            if noisy:
+                p = p + rng.normal(scale=level, size=p.shape)
+            yield f"ellipsoid{i}/smooth/{size}", p, normals
 
 
 # --------------------------------------------------------------------------- scan clouds
@@ -240,6 +310,22 @@ def add_examples(out: dict, points: np.ndarray, rows: np.ndarray, normals: np.nd
     out["features"].append(features)
     out["normals"].append(normals[rows].astype(np.float32))
     out["ngl_axes"].append(guides[rows])
+
+
+def cached_smooth_set(path: Path, **kw) -> ScaleSet:
+    """``smooth_set`` through an .npz cache keyed by the arguments, FEATURES_VERSION and
+    SMOOTH_VERSION."""
+    key = repr(sorted((k, v) for k, v in kw.items() if k != "log")) + FEATURES_VERSION + SMOOTH_VERSION
+    if path.exists():
+        z = np.load(path, allow_pickle=False)
+        if str(z["key"]) == key:
+            return ScaleSet(*(z[k] for k in FIELDS), list(z["names"]))
+    ss = smooth_set(**kw)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez(tmp, **{k: getattr(ss, k) for k in FIELDS}, names=np.array(ss.names), key=np.array(key))
+    tmp.replace(path)
+    return ss
 
 
 def cached_scale_set(path: Path, **kw) -> ScaleSet:

@@ -24,7 +24,7 @@ OPSET = 17
 
 def load_net(weights: Path) -> GvoNet:
     state = torch.load(weights, weights_only=False)
-    shape = GvoShape(**{**state["shape"], "scales": tuple(state["shape"]["scales"])})
+    shape = GvoShape(**{**state["shape"], "scales": tuple(state["shape"]["scales"]), "jets": tuple(state["shape"].get("jets", ()))})
     net = GvoNet(shape)
     net.load_state_dict(state["model"])
     return net.eval()
@@ -53,6 +53,7 @@ def main(argv=None) -> int:
     weights = Path(args.weights)
     net = load_net(weights)
     if (list(net.shape.scales) != list(_core.GVO_DEFAULTS["scales"])
+            or list(net.shape.jets) != list(_core.GVO_DEFAULTS["jet_scales"])
             or net.shape.candidates != _core.GVO_DEFAULTS["candidates"]
             or net.shape.features != _core.GVO_DEFAULTS["features"]):
         raise SystemExit("the model's candidates or features differ from the core's")

@@ -2,7 +2,7 @@
 
 The candidates are the point's plane fits at the scales of ``nglo_rt._core.scale_fits`` (16 to
 512 nearest points), plain and guided (neighbours weighted by how well their NGL normal agrees
-with the point's); each comes with rotation-, translation- and scale-invariant features (how
+with the point's), and its jets (quadric fits at 32 to 256); each comes with rotation-, translation- and scale-invariant features (how
 flat the neighbourhood is at that scale, how far the point lies off its plane, how much the
 candidate disagrees with the NGL normal and with the others). The network predicts each
 candidate's unoriented angle to the true normal (the paper's angle head, over candidates
@@ -23,18 +23,20 @@ from torch import nn
 class GvoShape:
     scales: tuple = (16, 32, 64, 128, 256, 512)  # must equal the core's (GVO_DEFAULTS["scales"])
     guided: bool = True  # a guided fit per scale after the plain ones (False: plain only, ablation)
-    features: int = 18  # per candidate (GVO_DEFAULTS["features"])
+    jets: tuple = (32, 64, 128, 256)  # a jet (quadric) fit at these scales (GVO_DEFAULTS["jet_scales"])
+    features: int = 22  # per candidate (GVO_DEFAULTS["features"])
     hidden: int = 96  # first layer: the candidate's own features + every candidate's (context)
     head: int = 64  # second layer
     context: bool = True  # False: each candidate judged from its own features alone (ablation)
 
     @property
     def candidates(self) -> int:  # GVO_DEFAULTS["candidates"]
-        return len(self.scales) * (2 if self.guided else 1)
+        return len(self.scales) * (2 if self.guided else 1) + len(self.jets)
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
         d["scales"] = list(self.scales)
+        d["jets"] = list(self.jets)
         return d
 
 

@@ -1,16 +1,17 @@
 """Train GVO on the training meshes (CPU, resumable, seeded).
 
-    python -m export.gvo_train --out export/runs/gvo --steps 6000 --seed 0
+    python -m export.gvo_train --out export/runs/gvo --steps 6000 --seed 0 --scan-weight 3 --torch-threads 1
 
 The examples include virtual scans of the training meshes and procedural aerial scans
-(export/gvo_data.py, ``--scans``, the default; ``--no-scans``: the closed clouds alone, the data
-of the first shipped model). Writes OUT/checkpoint.pt every --checkpoint-every steps (resumed automatically when present),
+(export/gvo_data.py, ``--scans``, the default; ``--no-scans``: without them) and smooth noisy
+ellipsoids (``--smooth``, the default, cached beside the others in ``<data cache>_smooth.npz``;
+``--no-smooth``: without them). Writes OUT/checkpoint.pt every --checkpoint-every steps (resumed automatically when present),
 OUT/log.jsonl (loss and validation numbers), OUT/gvo.pt (final weights + shape) and
 OUT/record.json (data, command, seed, steps, wall time, metrics). Validation uses held-out
 training meshes (their closed clouds and their scans) and held-out terrains, and the runtime's
 own fits (nglo_rt._core.scale_fits) and blend (nglo_rt._core.blend_axes), so its numbers are
 what inference does at those points: ``val_rmse_*`` the mean over the six closed categories
-(as before scans were added), ``scan_val_rmse_*`` the mean over the scan categories.
+(the held-out meshes' closed clouds), ``scan_val_rmse_*`` the mean over the scan categories.
 
 Loss: 0.5 L1(predicted angle, true unoriented angle) per candidate (the angle head) + the
 expected angle under the blend weights (teaches the weights to prefer good candidates) + the
@@ -178,6 +179,9 @@ def main(argv=None) -> int:
     ap.add_argument("--data-cache", default=None, help="default: OUT/../examples.npz")
     ap.add_argument("--scan-weight", type=float, default=1.0,
                     help="chance of a scan example in a batch relative to a closed-cloud example")
+    ap.add_argument("--smooth", action=argparse.BooleanOptionalAction, default=True,
+                    help="also train on smooth closed shapes (random noisy ellipsoids, "
+                         "export/gvo_data.py smooth_clouds)")
     ap.add_argument("--scans", action=argparse.BooleanOptionalAction, default=True,
                     help="also train on virtual scans of the training meshes and procedural aerial "
                          "scans (default; --no-scans: closed clouds only)")
@@ -189,6 +193,7 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     shape = GvoShape()
     if (list(shape.scales) != list(_core.GVO_DEFAULTS["scales"])
+            or list(shape.jets) != list(_core.GVO_DEFAULTS["jet_scales"])
             or shape.candidates != _core.GVO_DEFAULTS["candidates"]
             or shape.features != _core.GVO_DEFAULTS["features"]):
         raise SystemExit(f"model shape {shape} differs from the core's {_core.GVO_DEFAULTS}")
@@ -196,6 +201,10 @@ def main(argv=None) -> int:
     t_data = time.time()
     data = cached_scale_set(cache, per_cloud=args.per_cloud, seed=args.seed, mesh_dir=args.mesh_dir,
                             threads=args.threads, scans=args.scans)
+    if args.smooth:
+        data = gvo_data.joined(data, gvo_data.cached_smooth_set(
+            cache.with_name(cache.stem + "_smooth.npz"), per_cloud=args.per_cloud, seed=args.seed,
+            threads=args.threads))
     train, val = split_held_out(data)
     print(f"examples: {len(train)} train, {len(val)} val (held out: {', '.join(HELD_OUT)}), "
           f"{time.time() - t_data:.0f} s", flush=True)
@@ -205,7 +214,8 @@ def main(argv=None) -> int:
     opt = torch.optim.Adam(net.parameters(), lr=args.lr)
     gen = torch.Generator().manual_seed(args.seed)
     run_args = {k: v for k, v in vars(args).items() if k != "checkpoint_every"}
-    data_key = gvo_data.FEATURES_VERSION + (gvo_data.SCANS_VERSION if args.scans else "")
+    data_key = (gvo_data.FEATURES_VERSION + (gvo_data.SCANS_VERSION if args.scans else "")
+                + (gvo_data.SMOOTH_VERSION if args.smooth else ""))
     step, wall = 0, 0.0
     ckpt = out / "checkpoint.pt"
     if ckpt.exists():
@@ -249,7 +259,13 @@ def main(argv=None) -> int:
         "data": {"train_clouds": sorted({train.names[c] for c in np.unique(train.cloud)}),
                  "val_shapes": list(VAL_SHAPES), "train_points": len(train),
                  "val_points": len(val), "categories": list(datasets.CATEGORIES),
-                 "points_per_cloud": [100_000, 20_000], "scans": scan_record(args.scans, train, val)},
+                 "points_per_cloud": [100_000, 20_000], "scans": scan_record(args.scans, train, val),
+                 "smooth": {"version": gvo_data.SMOOTH_VERSION, "shapes": gvo_data.SMOOTH_SHAPES,
+                            "kind": "ellipsoids, axes 1 x U(0.35, 1) x U(0.35, 1), area-uniform",
+                            "noise_of_diagonal": list(gvo_data.SMOOTH_NOISE),
+                            "rows_per_point": gvo_data.SMOOTH_ROWS,
+                            "examples": int(np.isin(train.category(), ["smooth"]).sum())}
+                 if args.smooth else None},
         "validation": final,
     }
     (out / "record.json").write_text(json.dumps(record, indent=1))

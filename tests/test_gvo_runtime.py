@@ -63,8 +63,9 @@ def test_onnx_graph_matches_pytorch_on_identical_inputs():
 
 def test_bad_feature_shapes_are_rejected():
     refiner = GvoRefiner(num_threads=1)
-    with pytest.raises(ValueError, match=r"features must have shape \(P, 12, 18\)"):
-        refiner.score(np.zeros((4, 6, 18), np.float32))
+    c, f = _core.GVO_DEFAULTS["candidates"], _core.GVO_DEFAULTS["features"]
+    with pytest.raises(ValueError, match=rf"features must have shape \(P, {c}, {f}\)"):
+        refiner.score(np.zeros((4, 6, f), np.float32))
 
 
 def test_refined_normals_are_unit_outward_and_repeatable():
@@ -140,5 +141,7 @@ def test_core_scales_match_the_shipped_card():
     card = load_card()
     assert card["shape"]["scales"] == _core.GVO_DEFAULTS["scales"]
     assert card["shape"]["features"] == _core.GVO_DEFAULTS["features"]
-    kinds = 2 if card["shape"]["guided"] else 1  # plain fits, and guided ones
-    assert len(card["shape"]["scales"]) * kinds == _core.GVO_DEFAULTS["candidates"]
+    assert card["shape"]["jets"] == _core.GVO_DEFAULTS["jet_scales"]
+    kinds = 2 if card["shape"]["guided"] else 1  # plain fits, and guided ones, then the jets
+    assert (len(card["shape"]["scales"]) * kinds + len(card["shape"]["jets"])
+            == _core.GVO_DEFAULTS["candidates"])

@@ -9,6 +9,7 @@ import pytest
 from nglo_rt import _core
 
 SCALES = _core.GVO_DEFAULTS["scales"]
+JETS = _core.GVO_DEFAULTS["jet_scales"]
 CANDIDATES = _core.GVO_DEFAULTS["candidates"]
 OWN = 7  # per-candidate features before the pairwise terms
 
@@ -47,8 +48,30 @@ def _brute_force(points, guides, i):
             fits[guided].append((n, [*(0.5 * np.log(w / r**2)), np.log(r / r0), abs(mean @ n) / r,
                                      np.log(max(1 - abs(n @ g[i]), 1e-7)),
                                      np.log(weight.sum() / taper.sum())]))
-    both = fits[False] + fits[True]
+    both = fits[False] + fits[True] + [_brute_force_jet(points, order, i, k, g[i]) for k in JETS]
     return np.array([a for a, _ in both]), np.array([f for _, f in both])
+
+
+def _brute_force_jet(points, order, i, k, guide):
+    """Point i's jet candidate at scale k and its first OWN features: the weighted least-squares
+    quadric over the plain fit's neighbours in a tangent frame of its own (numpy lstsq)."""
+    x = points[order[:k]] - points[i]
+    r = np.linalg.norm(x[-1])
+    r0 = np.linalg.norm(points[order[SCALES[0] - 1]] - points[i])
+    w = (1 - (np.linalg.norm(x, axis=1) / r) ** 2) ** 2
+    plane = np.linalg.eigh(np.cov(x.T, aweights=w, bias=True))[1][:, 0]
+    t1 = np.linalg.svd(plane[None])[2][1]  # any unit vector across the plane's axis
+    t2 = np.cross(plane, t1)
+    u, v, z = (x @ t1) / r, (x @ t2) / r, (x @ plane) / r
+    basis = np.c_[np.ones(k), u, v, u * u, u * v, v * v]
+    sw = np.sqrt(w)
+    c = np.linalg.lstsq(basis * sw[:, None], z * sw, rcond=None)[0]
+    n = plane - c[1] * t1 - c[2] * t2
+    n /= np.linalg.norm(n)
+    residual = np.sum(w * (z - basis @ c) ** 2) / w.sum()
+    return n, [0.5 * np.log(residual), 0.5 * np.log(c[3] ** 2 + c[4] ** 2 / 2 + c[5] ** 2),
+               0.5 * np.log(c[1] ** 2 + c[2] ** 2), np.log(r / r0), abs(c[0]),
+               np.log(max(1 - abs(n @ guide), 1e-7)), 0.0]
 
 
 def test_fits_agree_with_brute_force_weighted_pca():
@@ -56,7 +79,7 @@ def test_fits_agree_with_brute_force_weighted_pca():
     guides = _guides(pts)
     rows = np.array([0, 17, 999, 2500])
     axes, features = _core.scale_fits(_core.KnnIndex(pts), rows, guides, 2)
-    assert CANDIDATES == 2 * len(SCALES)
+    assert CANDIDATES == 2 * len(SCALES) + len(JETS)
     assert axes.shape == (4, CANDIDATES, 3)
     assert features.shape == (4, CANDIDATES, _core.GVO_DEFAULTS["features"])
     assert _core.GVO_DEFAULTS["features"] == OWN + CANDIDATES - 1
@@ -69,10 +92,11 @@ def test_fits_agree_with_brute_force_weighted_pca():
         np.testing.assert_allclose(features[j, :, 6], f[:, 6], atol=1e-4)
     np.testing.assert_allclose(np.linalg.norm(axes, axis=2), 1.0, atol=1e-6)
     np.testing.assert_array_equal(features[:, :len(SCALES), 6], 0)  # plain fits keep all weight
-    assert (features[:, len(SCALES):, 6] <= 1e-6).all()
+    assert (features[:, len(SCALES):2 * len(SCALES), 6] <= 1e-6).all()
+    np.testing.assert_array_equal(features[:, 2 * len(SCALES):, 6], 0)  # jets: the plain weights
     # The pairwise terms: log(1 - |a_c . a_t|) for t != c, in candidate order.
     cos = np.abs(np.einsum("si,ti->st", axes[0], axes[0]))
-    for c in (0, 7):
+    for c in (0, 7, CANDIDATES - 1):
         expected = np.log(np.maximum(1 - np.delete(cos[c], c), 1e-7))
         np.testing.assert_allclose(np.exp(features[0, c, OWN:]), np.exp(expected), atol=1e-5)
 
@@ -92,6 +116,24 @@ def test_guided_fits_keep_to_the_face_at_a_sharp_edge():
     big = len(SCALES) - 1
     assert err[:, big].mean() > 10  # the plain 512-point fit straddles the edge
     assert err[:, len(SCALES) + big].mean() < 1  # its guided twin does not
+
+
+def test_jets_follow_a_curved_surface_at_its_border():
+    # The rim of a paraboloid patch: every neighbourhood is one-sided, so plane fits tilt with
+    # the curvature as their scale grows; the quadric fits do not.
+    rng = np.random.default_rng(9)
+    xy = rng.uniform(-1, 1, size=(20000, 2))
+    pts = np.c_[xy, 0.5 * (xy ** 2).sum(1)]
+    truth = np.c_[-xy, np.ones(len(xy))]
+    truth /= np.linalg.norm(truth, axis=1, keepdims=True)
+    index = _core.KnnIndex(pts)
+    guides = _core.multiscale_pca_normals(index, [16, 32, 64, 128], 1)
+    rim = np.flatnonzero(np.abs(xy).max(1) > 0.97)
+    axes, _ = _core.scale_fits(index, rim, guides, 1)
+    err = np.degrees(np.arccos(np.clip(np.abs(np.einsum("psi,pi->ps", axes, truth[rim])), 0, 1)))
+    for j, k in enumerate(JETS):
+        plain, jet = err[:, SCALES.index(k)], err[:, 2 * len(SCALES) + j]
+        assert np.sqrt(np.mean(jet ** 2)) < 0.2 * np.sqrt(np.mean(plain ** 2)), k
 
 
 def test_fits_are_invariant_to_rotation_translation_and_scale():

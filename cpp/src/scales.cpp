@@ -48,6 +48,94 @@ void fit_candidate(const Moments& m, double radius, double r0, double plain_w0, 
   f[6] = static_cast<float>(std::log(std::max(m.w0 / std::max(plain_w0, 1e-300), 1e-7)));
 }
 
+// Solves the symmetric positive definite 6 x 6 system m x = b in place (Cholesky); false when a
+// pivot is not clearly positive (the quadric is not determined by the points).
+bool solve6(double m[6][6], double b[6], double tiny) {
+  for (int c = 0; c < 6; ++c) {
+    for (int k = 0; k < c; ++k) m[c][c] -= m[c][k] * m[c][k];
+    if (!(m[c][c] > tiny)) return false;
+    m[c][c] = std::sqrt(m[c][c]);
+    for (int r = c + 1; r < 6; ++r) {
+      for (int k = 0; k < c; ++k) m[r][c] -= m[r][k] * m[c][k];
+      m[r][c] /= m[c][c];
+    }
+  }
+  for (int r = 0; r < 6; ++r) {  // L y = b, then L^T x = y
+    for (int k = 0; k < r; ++k) b[r] -= m[r][k] * b[k];
+    b[r] /= m[r][r];
+  }
+  for (int r = 5; r >= 0; --r) {
+    for (int k = r + 1; k < 6; ++k) b[r] -= m[k][r] * b[k];
+    b[r] /= m[r][r];
+  }
+  return true;
+}
+
+// The jet candidate of one scale (scales.hpp): the quadric over the k nearest offsets u under
+// the plain fit's weights, in the frame of that fit's axis `plane`, coordinates over the radius.
+// Where the quadric is not determined (e.g. the points lie on one scan line) it is the plane.
+void fit_jet(const double (*u)[3], const float* dist, std::size_t k, double radius, double r0,
+             const float* plane, const float* guide, float* a, float* f) {
+  const double n[3] = {plane[0], plane[1], plane[2]};
+  int least = 0;
+  for (int d = 1; d < 3; ++d)
+    if (std::fabs(n[d]) < std::fabs(n[least])) least = d;
+  double t1[3] = {0, 0, 0}, t2[3];
+  t1[least] = 1.0;
+  const double along = n[least];
+  for (int d = 0; d < 3; ++d) t1[d] -= along * n[d];
+  const double l1 = std::sqrt(t1[0] * t1[0] + t1[1] * t1[1] + t1[2] * t1[2]);
+  for (int d = 0; d < 3; ++d) t1[d] /= l1;
+  t2[0] = n[1] * t1[2] - n[2] * t1[1];
+  t2[1] = n[2] * t1[0] - n[0] * t1[2];
+  t2[2] = n[0] * t1[1] - n[1] * t1[0];
+  double m[6][6] = {}, b[6] = {}, zz = 0, w0 = 0;
+  for (std::size_t j = 0; j < k; ++j) {
+    const double q = double(dist[j]) / radius;
+    const double w = (1.0 - q * q) * (1.0 - q * q);
+    const double* v = u[j];
+    const double x = (v[0] * t1[0] + v[1] * t1[1] + v[2] * t1[2]) / radius;
+    const double y = (v[0] * t2[0] + v[1] * t2[1] + v[2] * t2[2]) / radius;
+    const double z = (v[0] * n[0] + v[1] * n[1] + v[2] * n[2]) / radius;
+    const double phi[6] = {1.0, x, y, x * x, x * y, y * y};
+    for (int r = 0; r < 6; ++r) {
+      b[r] += w * phi[r] * z;
+      for (int c = 0; c <= r; ++c) m[r][c] += w * phi[r] * phi[c];
+    }
+    zz += w * z * z;
+    w0 += w;
+  }
+  double c[6];
+  for (int r = 0; r < 6; ++r) c[r] = b[r];
+  std::fill(f, f + kOwnFeatures, 0.0f);
+  f[3] = static_cast<float>(std::log(radius / r0));
+  for (int r = 0; r < 6; ++r) m[r][r] += 1e-9 * w0;  // a ridge far below any determined term
+  if (!(w0 > 0) || !solve6(m, c, 1e-10 * w0)) {
+    for (int d = 0; d < 3; ++d) a[d] = plane[d];
+    return;
+  }
+  double v[3], len = 0;
+  for (int d = 0; d < 3; ++d) {
+    v[d] = n[d] - c[1] * t1[d] - c[2] * t2[d];
+    len += v[d] * v[d];
+  }
+  len = std::sqrt(len);
+  int big = 0;
+  for (int d = 1; d < 3; ++d)
+    if (std::fabs(v[d]) > std::fabs(v[big])) big = d;
+  const double sign = v[big] < 0 ? -1.0 : 1.0;
+  for (int d = 0; d < 3; ++d) a[d] = static_cast<float>(sign * v[d] / len);
+  double fitted = 0;  // c . b = the fitted part of zz at the solution
+  for (int r = 0; r < 6; ++r) fitted += c[r] * b[r];
+  const double curvature = c[3] * c[3] + 0.5 * c[4] * c[4] + c[5] * c[5];
+  f[0] = static_cast<float>(0.5 * std::log(std::max((zz - fitted) / w0, 1e-14)));
+  f[1] = static_cast<float>(0.5 * std::log(std::max(curvature, 1e-14)));
+  f[2] = static_cast<float>(0.5 * std::log(std::max(c[1] * c[1] + c[2] * c[2], 1e-14)));
+  f[4] = static_cast<float>(std::fabs(c[0]));
+  const double g = std::fabs(double(a[0]) * guide[0] + double(a[1]) * guide[1] + double(a[2]) * guide[2]);
+  f[5] = static_cast<float>(std::log(std::max(1.0 - g, 1e-7)));
+}
+
 // Candidates of one neighbour row (self first, ascending distance): per scale a plain fit, the
 // scale's k nearest points under the weights (1 - (d / r)^2)^2, which fade the ball's rim in and
 // measured better than hard balls on held-out meshes, and a guided fit that also weights each
@@ -80,6 +168,11 @@ void fit_row(const double* xyz, const float* guides, std::size_t i, const std::i
     const std::size_t t = kScaleCount + s;
     fit_candidate(plain, radius, r0, plain.w0, gi, axes + 3 * s, features + kScaleFeatures * s);
     fit_candidate(guided, radius, r0, plain.w0, gi, axes + 3 * t, features + kScaleFeatures * t);
+  }
+  for (std::size_t j = 0; j < kJetCount; ++j) {
+    const std::size_t s = kJetScale[j], t = 2 * kScaleCount + j, k = kScales[s];
+    fit_jet(u, dist, k, std::max(double(dist[k - 1]), 1e-300), r0, axes + 3 * s, gi, axes + 3 * t,
+            features + kScaleFeatures * t);
   }
   for (std::size_t s = 0; s < kCandidateCount; ++s) {
     float* f = features + kScaleFeatures * s + kOwnFeatures;

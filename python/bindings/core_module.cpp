@@ -288,6 +288,9 @@ PYBIND11_MODULE(_core, m) {
     const nglo::GvoOptions g;  // runtime settings, single-sourced in C++
     py::dict gd;
     gd["scales"] = std::vector<std::size_t>(nglo::kScales, nglo::kScales + nglo::kScaleCount);
+    std::vector<std::size_t> jets;
+    for (std::size_t j = 0; j < nglo::kJetCount; ++j) jets.push_back(nglo::kScales[nglo::kJetScale[j]]);
+    gd["jet_scales"] = jets;
     gd["candidates"] = nglo::kCandidateCount;
     gd["features"] = nglo::kScaleFeatures;
     gd["chunk"] = g.chunk;

@@ -48,7 +48,7 @@ class GvoRefiner:
     """The GVO model loaded once (one onnxruntime session in the C++ core).
 
     For every point, the core fits planes to its 16 ... 512 nearest points, plain and guided by
-    the NGL normals (``_core.scale_fits``); the network predicts each fit's angle to the true
+    the NGL normals, and quadrics to its 32 ... 256 nearest (``_core.scale_fits``); the network predicts each fit's angle to the true
     normal and the refined normal is the blend of the fits those predictions favour. ``refine``
     is safe to call from several threads.
     """

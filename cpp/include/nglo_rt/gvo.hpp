@@ -19,7 +19,8 @@ struct NGLO_API GvoOptions {
 };
 
 // The GVO network scores each point's candidate normals, its plane fits at the scales of
-// scales.hpp (plain and guided by the NGL normals): a predicted unoriented angle per candidate,
+// scales.hpp (plain and guided by the NGL normals) and its jets (quadric fits): a predicted
+// unoriented angle per candidate,
 // and from those the weights of a blend.
 class NGLO_API GvoRefiner {
  public:
