@@ -67,8 +67,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     sc.add_argument("--shape", default="donut", help="procedural shape (default donut)")
     sc.add_argument("--threads", type=int, default=2)
     sc.add_argument("--seed", type=int, default=0)
+    sc.add_argument("--out-of-core", type=int, default=0, metavar="N",
+                    help="instead: nglo-rt estimate on an N-point LAS file (needs laspy), in "
+                         "memory against out of core, with --tile-points (default 500000)")
+    sc.add_argument("--refine", action=argparse.BooleanOptionalAction, default=False,
+                    help="--out-of-core runs with GVO (default: --no-refine)")
+    sc.add_argument("--tmp", default=None, help="where --out-of-core writes its files (default: "
+                                                "the system's temporary directory)")
     args = p.parse_args(argv)
-    if args.which == "scale":
+    if args.which == "scale" and args.out_of_core:
+        from . import out_of_core
+
+        print(out_of_core.run(points=args.out_of_core, tile_points=args.tile_points or 500_000,
+                              threads=args.threads, refine=args.refine, shape=args.shape,
+                              seed=args.seed, folder=args.tmp))
+    elif args.which == "scale":
         from . import scale
 
         print(scale.run(sizes=args.sizes, compare=[n for n in args.compare if n > 0],

@@ -1,5 +1,6 @@
 """``nglo-rt bench scale``: time, peak memory and accuracy from 100k to millions of points, tiled
-above ``tile_points``, and tiled against untiled on the same cloud.
+above ``tile_points``, and tiled against untiled on the same cloud; with ``--out-of-core N``,
+``nglo-rt estimate`` on an N-point LAS file in memory against out of core (:mod:`.out_of_core`).
 
 Every run is a fresh interpreter, so its peak resident memory (``ru_maxrss``) is that run's
 alone; the cloud (a noisy procedural shape with exact normals) is generated in the child.
