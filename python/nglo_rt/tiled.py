@@ -121,8 +121,12 @@ def estimate_file(path: str | os.PathLike, output: str | os.PathLike, *, orient:
                          ascii=ascii, tile_points=tile_points)
     args = argparse.Namespace(input=os.fspath(path), output=os.fspath(output), quiet=False, **opts)
     notes: list[str] = []
-    progress = cli_estimate.Progress(io.StringIO(), enabled=False)
-    progress.note = lambda text, topic="note": notes.append(f"{topic}: {text}")
+
+    class Collected(cli_estimate.Progress):  # the file's notes, returned instead of printed
+        def note(self, text: str, topic: str = "note") -> None:
+            notes.append(f"{topic}: {text}")
+
+    progress = Collected(io.StringIO(), enabled=False)
     est = batch._estimator(batch._estimators, opts["threads"], opts["seed"], opts["refine"])
     points, info, out_of_core = cli_estimate._estimate_file(args, progress, est, temp_dir)
     return FileEstimate(points, info, out_of_core, notes)
@@ -177,6 +181,10 @@ class TiledEstimate:
                  confidence_out: np.ndarray | None = None, _est: Any = None):
         # _est: the command line's NormalEstimator (its threads and refine), not a second one
         self._est = _est or _estimator(resolve_threads(num_threads), as_bool(refine, "refine"))
+        self.points: np.ndarray
+        self._core_options: dict
+        self._confidence: bool
+        self._info: bool
         self.points, self._core_options, self._confidence, self._info = self._est._request(
             points, orient, viewpoint, seed, return_confidence, return_info, tile_points)
         limit = self._core_options["tile_points"]
