@@ -65,18 +65,11 @@ def load_bench_set(threads: int, cache: Path | None):
     an .npz cache when ``cache`` is given (keyed by FEATURES_VERSION and the benchmark's
     GENERATOR_VERSION)."""
     from .gvo_ablation import bench_set
-    from .gvo_data import FEATURES_VERSION, FIELDS, ScaleSet
+    from .gvo_data import FEATURES_VERSION, cached
 
-    key = FEATURES_VERSION + datasets.GENERATOR_VERSION
-    if cache is not None and cache.exists():
-        z = np.load(cache, allow_pickle=False)
-        if str(z["key"]) == key:
-            return ScaleSet(*(z[k] for k in FIELDS), list(z["names"]))
-    ss = bench_set(threads)
-    if cache is not None:
-        cache.parent.mkdir(parents=True, exist_ok=True)
-        np.savez(cache, **{k: getattr(ss, k) for k in FIELDS}, names=np.array(ss.names), key=np.array(key))
-    return ss
+    if cache is None:
+        return bench_set(threads)
+    return cached(cache, FEATURES_VERSION + datasets.GENERATOR_VERSION, lambda: bench_set(threads))
 
 
 @torch.no_grad()

@@ -312,35 +312,31 @@ def add_examples(out: dict, points: np.ndarray, rows: np.ndarray, normals: np.nd
     out["ngl_axes"].append(guides[rows])
 
 
-def cached_smooth_set(path: Path, **kw) -> ScaleSet:
-    """``smooth_set`` through an .npz cache keyed by the arguments, FEATURES_VERSION and
-    SMOOTH_VERSION."""
-    key = repr(sorted((k, v) for k, v in kw.items() if k != "log")) + FEATURES_VERSION + SMOOTH_VERSION
+def cached(path: Path, key: str, build) -> ScaleSet:
+    """The examples in the .npz cache at ``path`` when it holds ``key``, else ``build()``'s,
+    written there (atomically) with the key."""
     if path.exists():
         z = np.load(path, allow_pickle=False)
         if str(z["key"]) == key:
             return ScaleSet(*(z[k] for k in FIELDS), list(z["names"]))
-    ss = smooth_set(**kw)
+    ss = build()
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp.npz")
     np.savez(tmp, **{k: getattr(ss, k) for k in FIELDS}, names=np.array(ss.names), key=np.array(key))
     tmp.replace(path)
     return ss
+
+
+def cached_smooth_set(path: Path, **kw) -> ScaleSet:
+    """``smooth_set`` through a cache keyed by the arguments, FEATURES_VERSION and SMOOTH_VERSION."""
+    key = repr(sorted((k, v) for k, v in kw.items() if k != "log")) + FEATURES_VERSION + SMOOTH_VERSION
+    return cached(path, key, lambda: smooth_set(**kw))
 
 
 def cached_scale_set(path: Path, **kw) -> ScaleSet:
-    """``build_scale_set`` through an .npz cache keyed by the arguments, FEATURES_VERSION and,
-    with scans (the default), SCANS_VERSION."""
+    """``build_scale_set`` through a cache keyed by the arguments, FEATURES_VERSION and, with
+    scans (the default), SCANS_VERSION."""
     key = repr(sorted((k, v) for k, v in kw.items() if k != "log")) + FEATURES_VERSION
     if kw.get("scans", True):
         key += SCANS_VERSION
-    if path.exists():
-        z = np.load(path, allow_pickle=False)
-        if str(z["key"]) == key:
-            return ScaleSet(*(z[k] for k in FIELDS), list(z["names"]))
-    ss = build_scale_set(**kw)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp.npz")
-    np.savez(tmp, **{k: getattr(ss, k) for k in FIELDS}, names=np.array(ss.names), key=np.array(key))
-    tmp.replace(path)
-    return ss
+    return cached(path, key, lambda: build_scale_set(**kw))
