@@ -146,9 +146,12 @@ def test_refine_accepts_bools_only(value):
 def test_ctrl_c_stops_a_running_estimate_promptly():
     # SIGINT used to wait for the whole C++ stage (seconds at 100k points).
     proc = subprocess.Popen([sys.executable, "-c", textwrap.dedent("""
-        import sys, time
+        import signal, sys, time
         import numpy as np
         import nglo_rt
+        # Python leaves SIGINT alone when it starts ignored (a job started in the background
+        # by a non-interactive shell); the test is about the estimate, so take it back.
+        signal.signal(signal.SIGINT, signal.default_int_handler)
         rng = np.random.default_rng(0)
         pts = rng.normal(size=(100_000, 3))
         pts /= np.linalg.norm(pts, axis=1, keepdims=True)
