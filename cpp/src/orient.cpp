@@ -119,8 +119,6 @@ void face_single_view(const KnnIndex& layers, int threads, float* normals, std::
 
 namespace {
 
-// The side rules; `index` null for a tiled cloud (no whole-cloud index: no sheet pass, whose work
-// each tile did, and the bulge of the cloud as one part).
 // Auto's rules for an open cloud: the sheet pass, then up for a terrain-like cloud, else the
 // bulge and single-view rules (the view's direction into view_dir when it applies).
 void open_rule(const double* points, std::size_t n, const KnnIndex* index, int threads,
@@ -140,6 +138,8 @@ void open_rule(const double* points, std::size_t n, const KnnIndex* index, int t
   }
 }
 
+// The side rules; `index` null for a tiled cloud (no whole-cloud index: no sheet pass, whose work
+// each tile did, and the bulge of the cloud as one part); `field` as apply_side_rule's.
 void side_rule(const double* points, std::size_t n, const KnnIndex* index, int threads,
                const EstimateOptions& options, float* normals, EstimateInfo& info,
                const float* field) {
@@ -183,11 +183,11 @@ void side_rule(const double* points, std::size_t n, const KnnIndex* index, int t
     return;
   }
   // The rule is decided on NGL's field, whose sides the refined normals were given: the sheet
-  // pass links patches by how their normals agree, and sharper refined normals across thin parts
-  // (legs, ears) split and turned parts that NGL's smoother field keeps together (one view of a
-  // thin-legged shape came out half inside-out). Its turns carry over point by point; the per-point
-  // facing of the up and view rules then runs on the refined normals, which are closer to the
-  // truth where a surface is seen at a grazing angle.
+  // pass links patches by how their normals agree, and sharper refined normals across thin
+  // parts (legs, ears) split and turned parts that NGL's smoother field keeps together (one view
+  // of a thin-legged shape came out half inside-out). Its turns carry over point by point; the
+  // per-point facing of the up and view rules then runs on the refined normals, which are
+  // closer to the truth where a surface is seen at a grazing angle.
   std::vector<float> decided(field, field + 3 * n);
   double view_dir[3] = {0, 0, 0};
   open_rule(points, n, index, threads, decided.data(), info, view_dir);

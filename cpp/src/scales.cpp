@@ -132,7 +132,8 @@ void fit_jet(const double (*u)[3], const float* dist, std::size_t k, double radi
   f[1] = static_cast<float>(0.5 * std::log(std::max(curvature, 1e-14)));
   f[2] = static_cast<float>(0.5 * std::log(std::max(c[1] * c[1] + c[2] * c[2], 1e-14)));
   f[4] = static_cast<float>(std::fabs(c[0]));
-  const double g = std::fabs(double(a[0]) * guide[0] + double(a[1]) * guide[1] + double(a[2]) * guide[2]);
+  const double g =
+      std::fabs(double(a[0]) * guide[0] + double(a[1]) * guide[1] + double(a[2]) * guide[2]);
   f[5] = static_cast<float>(std::log(std::max(1.0 - g, 1e-7)));
 }
 

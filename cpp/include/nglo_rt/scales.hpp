@@ -19,10 +19,11 @@ constexpr std::size_t kScales[kScaleCount] = {16, 32, 64, 128, 256, 512};
 // point, r_s: to the k-th neighbour), and for the guided fit also by (g_i . g_j)^4 (g: the
 // points' guide normals, NGL's; their signs do not matter), which drops the far side of edges.
 // Then a jet per jet scale (a subset of kScales): the weighted least-squares quadric
-// z = c0 + c1 x + c2 y + c3 x^2 + c4 x y + c5 y^2 over the plain fit's k nearest points and weights,
-// in the frame of that plain fit (z along its axis), whose normal at the point is the candidate:
-// a curved surface's normal without the bias a plane takes where the neighbourhood is one-sided
-// (scan borders, occlusion holes) and with larger, less noisy neighbourhoods than a plane allows.
+// z = c0 + c1 x + c2 y + c3 x^2 + c4 x y + c5 y^2 over the plain fit's k nearest points and
+// weights, in the frame of that plain fit (z along its axis), whose normal at the point is the
+// candidate: a curved surface's normal without the bias a plane takes where the neighbourhood
+// is one-sided (scan borders, occlusion holes) and with larger, less noisy neighbourhoods than a
+// plane allows.
 constexpr std::size_t kJetCount = 4;
 constexpr std::size_t kJetScale[kJetCount] = {1, 2, 3, 4};  // into kScales: 32, 64, 128, 256
 constexpr std::size_t kCandidateCount = 2 * kScaleCount + kJetCount;
