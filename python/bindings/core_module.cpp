@@ -81,6 +81,19 @@ bool python_signal_pending() {
   return PyErr_CheckSignals() != 0;
 }
 
+// Runs f with the GIL released; when the core stopped for Ctrl-C (Cancelled), Python's pending
+// KeyboardInterrupt (set by python_signal_pending) is raised instead.
+template <class F>
+auto without_gil(F&& f) {
+  try {
+    py::gil_scoped_release release;
+    return f();
+  } catch (const nglo::Cancelled&) {
+    if (PyErr_Occurred()) throw py::error_already_set();
+    throw;
+  }
+}
+
 py::dict info_dict(const nglo::EstimateInfo& r) {
   py::dict info;
   info["side"] = nglo::side_rule_name(r.side);
@@ -147,14 +160,7 @@ py::tuple estimate(const nglo::Estimator& self, const Points& points, std::uint6
   float* np_ = normals.mutable_data();
   float* cp = with_confidence ? confidence.mutable_data() : nullptr;
   const double* p = points.data();
-  nglo::EstimateInfo r;
-  try {
-    py::gil_scoped_release release;
-    r = self.estimate(p, n, o, np_, cp);
-  } catch (const nglo::Cancelled&) {
-    if (PyErr_Occurred()) throw py::error_already_set();
-    throw;
-  }
+  const nglo::EstimateInfo r = without_gil([&] { return self.estimate(p, n, o, np_, cp); });
   py::dict info = info_dict(r);
   py::object conf = with_confidence ? py::object(confidence) : py::object(py::none());
   return py::make_tuple(normals, conf, info);
@@ -395,13 +401,7 @@ PYBIND11_MODULE(_core, m) {
             const nglo::EstimateOptions o =
                 estimate_options(seed, orient, direction, viewpoints, tile_points, vp);
             const double* p = points.data();
-            try {
-              py::gil_scoped_release release;
-              return self.plan_tiles(p, n, o);
-            } catch (const nglo::Cancelled&) {
-              if (PyErr_Occurred()) throw py::error_already_set();
-              throw;
-            }
+            return without_gil([&] { return self.plan_tiles(p, n, o); });
           },
           py::arg("points"), py::kw_only(), py::arg("seed"), py::arg("orient"),
           py::arg("direction"), py::arg("viewpoints"), py::arg("tile_points"))
@@ -417,14 +417,8 @@ PYBIND11_MODULE(_core, m) {
             float* np_ = normals.mutable_data();
             float* cp = with_confidence ? confidence.mutable_data() : nullptr;
             const double* p = points.data();
-            nglo::TileReport r;
-            try {
-              py::gil_scoped_release release;
-              r = self.estimate_tile(j, p, m, np_, cp, python_signal_pending);
-            } catch (const nglo::Cancelled&) {
-              if (PyErr_Occurred()) throw py::error_already_set();
-              throw;
-            }
+            const nglo::TileReport r = without_gil(
+                [&] { return self.estimate_tile(j, p, m, np_, cp, python_signal_pending); });
             py::object conf = with_confidence ? py::object(confidence) : py::object(py::none());
             return py::make_tuple(normals, conf, report_dict(r));
           },
@@ -534,14 +528,8 @@ PYBIND11_MODULE(_core, m) {
             Points vp;
             const nglo::EstimateOptions o =
                 estimate_options(seed, orient, direction, viewpoints, tile_points, vp);
-            nglo::EstimateInfo r;
-            try {
-              py::gil_scoped_release release;
-              r = self.reconciler->finish(estimator, o);
-            } catch (const nglo::Cancelled&) {
-              if (PyErr_Occurred()) throw py::error_already_set();
-              throw;
-            }
+            const nglo::EstimateInfo r =
+                without_gil([&] { return self.reconciler->finish(estimator, o); });
             self.finished = true;
             py::object conf = self.with_confidence ? py::object(self.confidence) : py::none();
             return py::make_tuple(self.normals, conf, info_dict(r));
