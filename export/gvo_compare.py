@@ -11,7 +11,9 @@ held-out meshes per category, their virtual scans and the held-out terrains per 
 category; ``export.gvo_train.validate``) and, with ``--bench``, on the 5000 evaluation points of
 every benchmark cloud (mean of cloud RMSEs per category, as ``nglo-rt bench normals`` averages;
 the candidates are the fits inference computes, guided by NGL's directions, so these are the
-full pipeline's RMSE_U up to float rounding).
+full pipeline's RMSE_U up to float rounding); with ``--scans``, on every point of the scan
+benchmark's clouds that have a truth (``nglo-rt bench scans``'s "nglo_rt full" RMSE_U, the same
+way).
 
 Bunny mode (``--bunny``): ``nglo_rt.estimate(points)`` of whatever nglo_rt is importable (run it
 once per installed model) on each of the four Stanford bunny range images of the scan folder,
@@ -35,9 +37,10 @@ import torch
 
 from nglo_rt.bench import datasets
 
-from .gvo_data import SCAN_CATEGORIES, cached_scale_set
+from .gvo_data import (FEATURES_VERSION, FIELDS, SCAN_CATEGORIES, ScaleSet, add_examples, cached,
+                       cached_scale_set)
 from .gvo_export import load_net
-from .gvo_train import split_held_out, validate
+from .gvo_train import rmse_deg, split_held_out, validate
 
 
 def held_out_table(nets: dict, cache: Path, threads: int) -> tuple[list[str], dict]:
@@ -65,7 +68,6 @@ def load_bench_set(threads: int, cache: Path | None):
     an .npz cache when ``cache`` is given (keyed by FEATURES_VERSION and the benchmark's
     GENERATOR_VERSION)."""
     from .gvo_ablation import bench_set
-    from .gvo_data import FEATURES_VERSION, cached
 
     if cache is None:
         return bench_set(threads)
@@ -87,6 +89,54 @@ def bench_table(nets: dict, threads: int, cache: Path | None = None) -> tuple[li
         lines.append(f"| {name} | " + " | ".join(f"{r[c]:.2f}" for c in cats)
                      + f" | {np.mean([r[c] for c in cats]):.2f} |")
     return lines, res
+
+
+def scan_set(threads: int) -> ScaleSet:
+    """Every point of every scan-benchmark cloud with a truth (``nglo_rt.bench.scans``, full
+    configuration) with the candidates inference computes; names are "group: cloud"."""
+    from nglo_rt.bench import scans
+
+    out = {k: [] for k in FIELDS}
+    names = []
+    for c in scans.build_clouds()[0]:
+        if c.normals is None:
+            continue
+        add_examples(out, c.points, np.arange(c.n_points), c.normals, threads)
+        out["cloud"].append(np.full(c.n_points, len(names), np.int32))
+        names.append(f"{c.group}: {c.name}")
+    return ScaleSet(*(np.concatenate(out[k]) for k in FIELDS), names)
+
+
+def load_scan_set(threads: int, cache: Path | None) -> ScaleSet:
+    """``scan_set``, through an .npz cache when given (keyed by FEATURES_VERSION)."""
+    if cache is None:
+        return scan_set(threads)
+    return cached(cache, FEATURES_VERSION + "scan-bench-1", lambda: scan_set(threads))
+
+
+@torch.no_grad()
+def scans_table(nets: dict, threads: int, cache: Path | None = None) -> tuple[list[str], dict]:
+    """RMSE_U (deg, every point) of each model's blend per scan-benchmark cloud, averaged per
+    group and over all clouds as ``nglo-rt bench scans`` averages (its "nglo_rt full" rows)."""
+    from .gvo_ablation import variant_errors
+
+    data = load_scan_set(threads, cache)
+    res = {name: cloud_rmse(variant_errors(net, data, "blend"), data) for name, net in nets.items()}
+    res["NGL's normal"] = cloud_rmse(data.ngl_errors(), data)
+    groups = list(dict.fromkeys(n.split(": ")[0] for n in data.names))
+    lines = [f"| scan benchmark ({len(data.names)} clouds), RMSE_U | " + " | ".join(groups) + " | all |",
+             "|---|" + "---|" * (len(groups) + 1)]
+    for name in ["NGL's normal", *nets]:
+        r = res[name]
+        cells = [np.mean([v for c, v in r.items() if c.startswith(g + ": ")]) for g in groups]
+        lines.append(f"| {name} | " + " | ".join(f"{x:.3f}" for x in cells)
+                     + f" | {np.mean(list(r.values())):.3f} |")
+    return lines, res
+
+
+def cloud_rmse(err: np.ndarray, ss: ScaleSet) -> dict:
+    """Each cloud's RMSE (deg) of the per-point errors (radians)."""
+    return {name: rmse_deg(err[ss.cloud == i]) for i, name in enumerate(ss.names)}
 
 
 def bunny(threads: int) -> int:
@@ -134,6 +184,9 @@ def main(argv=None) -> int:
     ap.add_argument("--data-cache", default="export/runs/examples.npz")
     ap.add_argument("--bench", action="store_true", help="also the 120 benchmark clouds' evaluation points")
     ap.add_argument("--bench-cache", default=None, help="an .npz cache of the benchmark candidates")
+    ap.add_argument("--scans", action="store_true",
+                    help="also every point of the scan benchmark's clouds with a truth")
+    ap.add_argument("--scans-cache", default=None, help="an .npz cache of the scan candidates")
     ap.add_argument("--bunny", action="store_true", help="bunny mode (see above)")
     ap.add_argument("--sphere", action="store_true", help="sphere mode (see above)")
     ap.add_argument("--threads", type=int, default=2)
@@ -151,6 +204,10 @@ def main(argv=None) -> int:
     if args.bench:
         more, out["bench"] = bench_table(nets, args.threads,
                                          Path(args.bench_cache) if args.bench_cache else None)
+        lines += [""] + more
+    if args.scans:
+        more, out["scans"] = scans_table(nets, args.threads,
+                                         Path(args.scans_cache) if args.scans_cache else None)
         lines += [""] + more
     text = "\n".join(lines)
     print(text, flush=True)

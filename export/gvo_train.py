@@ -15,7 +15,9 @@ what inference does at those points: ``val_rmse_*`` the mean over the six closed
 
 Loss: 0.5 L1(predicted angle, true unoriented angle) per candidate (the angle head) + the
 expected angle under the blend weights (teaches the weights to prefer good candidates) + the
-blend's own angle (what inference returns).
+blend's own angle (what inference returns); ``--loss rms`` takes the root mean square of the
+last two instead (a batch's RMSE, the benchmark's measure). ``--hidden`` and ``--head`` set the
+network's widths.
 """
 
 from __future__ import annotations
@@ -106,11 +108,14 @@ def validate(net: GvoNet, val: ScaleSet, limit: int | None = 20000) -> dict:
 
 def fit(net: GvoNet, opt, gen, train: ScaleSet, *, steps: int, batch: int, lr: float,
         start: int = 0, wall: float = 0.0, every: int = 500, on_checkpoint=None,
-        loss_weights: tuple = (0.5, 1.0, 1.0), sample_weights: np.ndarray | None = None) -> float:
+        loss_weights: tuple = (0.5, 1.0, 1.0), sample_weights: np.ndarray | None = None,
+        loss: str = "mean") -> float:
     """Adam with a cosine schedule from step ``start`` to ``steps``; calls
     ``on_checkpoint(step, wall_s, mean losses in degrees)`` every ``every`` steps and at the end.
     Returns the wall time. ``loss_weights``: (angle L1, expected angle, blend angle);
-    ``sample_weights``: (P,) relative chance of each example in a batch (None: uniform)."""
+    ``sample_weights``: (P,) relative chance of each example in a batch (None: uniform);
+    ``loss``: "mean" (the choice and blend terms are mean angles) or "rms" (root mean squares,
+    the benchmark's RMSE: large errors weigh more)."""
     sched = lambda s: 0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * s / steps))
     axes_t, feats_t = torch.from_numpy(train.axes), torch.from_numpy(train.features)
     normals_t, err_t = torch.from_numpy(train.normals), torch.from_numpy(train.errors())
@@ -126,11 +131,15 @@ def fit(net: GvoNet, opt, gen, train: ScaleSet, *, steps: int, batch: int, lr: f
             pick = torch.multinomial(draw, batch, replacement=True, generator=gen)
         angles, weights = net(feats_t[pick])
         err = err_t[pick]
-        parts = ((angles - err).abs().mean(), (weights * err).sum(1).mean(),
-                 unoriented_angle(blend(axes_t[pick], weights), normals_t[pick]).mean())
-        loss = sum(w * x for w, x in zip(loss_weights, parts))
+        blended = unoriented_angle(blend(axes_t[pick], weights), normals_t[pick])
+        if loss == "rms":
+            parts = ((angles - err).abs().mean(), (weights * err.square()).sum(1).mean().sqrt(),
+                     blended.square().mean().sqrt())
+        else:
+            parts = ((angles - err).abs().mean(), (weights * err).sum(1).mean(), blended.mean())
+        total = sum(w * x for w, x in zip(loss_weights, parts))
         opt.zero_grad(set_to_none=True)
-        loss.backward()
+        total.backward()
         opt.step()
         running.append([x.item() for x in parts])
         if on_checkpoint and ((step + 1) % every == 0 or step + 1 == steps):
@@ -179,6 +188,10 @@ def main(argv=None) -> int:
     ap.add_argument("--data-cache", default=None, help="default: OUT/../examples.npz")
     ap.add_argument("--scan-weight", type=float, default=1.0,
                     help="chance of a scan example in a batch relative to a closed-cloud example")
+    ap.add_argument("--hidden", type=int, default=GvoShape.hidden, help="width of the first layer")
+    ap.add_argument("--head", type=int, default=GvoShape.head, help="width of the second layer")
+    ap.add_argument("--loss", choices=("mean", "rms"), default="mean",
+                    help="choice and blend terms as mean angles or as root mean squares")
     ap.add_argument("--smooth", action=argparse.BooleanOptionalAction, default=True,
                     help="also train on smooth closed shapes (random noisy ellipsoids, "
                          "export/gvo_data.py smooth_clouds)")
@@ -191,7 +204,7 @@ def main(argv=None) -> int:
     torch.manual_seed(args.seed)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    shape = GvoShape()
+    shape = GvoShape(hidden=args.hidden, head=args.head)
     if (list(shape.scales) != list(_core.GVO_DEFAULTS["scales"])
             or list(shape.jets) != list(_core.GVO_DEFAULTS["jet_scales"])
             or shape.candidates != _core.GVO_DEFAULTS["candidates"]
@@ -247,7 +260,8 @@ def main(argv=None) -> int:
     if args.scan_weight != 1.0:
         weights = np.where(np.isin(train.category(), SCAN_CATEGORIES), args.scan_weight, 1.0)
     wall = fit(net, opt, gen, train, steps=args.steps, batch=args.batch, lr=args.lr, start=step,
-               wall=wall, every=args.checkpoint_every, on_checkpoint=checkpoint, sample_weights=weights)
+               wall=wall, every=args.checkpoint_every, on_checkpoint=checkpoint, sample_weights=weights,
+               loss=args.loss)
     final = validate(net, val, limit=None)
     torch.save({"model": net.state_dict(), "shape": shape.to_dict()}, out / "gvo.pt")
     record = {

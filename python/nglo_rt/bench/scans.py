@@ -800,7 +800,7 @@ def _summary(result: ScanResult) -> list[str]:
                      f"(min {_f(min(up.values(), default=math.nan), 2, True)} %)",
                      ">= 99 %" if n in auto else "",
                      f"{len(up)}/{len(terrain)}"])
-    lines = ["", "## Summary against the targets of issue 15", "",
+    lines = ["", "## Summary against the scan targets", "",
              "Ratios: method mean / reference mean over the clouds both finished; the reference is the "
              "family member with the best mean over the scope (unfinished clouds counted as the worst).", ""]
     return lines + _table(["scope", "method", "measured", "target", "clouds"], rows)
