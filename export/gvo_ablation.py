@@ -116,6 +116,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--data-cache", default="export/runs/examples.npz")
+    ap.add_argument("--scan-weight", type=float, default=6.0,
+                    help="chance of a scan example in a batch (the shipped model's, 6)")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     cache = Path(args.data_cache)
@@ -144,7 +146,7 @@ def main(argv=None) -> int:
         net = GvoNet(shape, mean=flat.mean(0), std=flat.std(0) + 1e-6)
         opt = torch.optim.Adam(net.parameters(), lr=2e-3)
         gen = torch.Generator().manual_seed(args.seed)
-        scan = np.where(np.isin(train.category(), SCAN_CATEGORIES), 3.0, 1.0)  # as shipped
+        scan = np.where(np.isin(train.category(), SCAN_CATEGORIES), args.scan_weight, 1.0)
         fit(net, opt, gen, train, steps=args.steps, batch=512, lr=2e-3, loss_weights=weights,
             sample_weights=scan)
         net.eval()

@@ -1,6 +1,6 @@
 """Train GVO on the training meshes (CPU, resumable, seeded).
 
-    python -m export.gvo_train --out export/runs/gvo --steps 6000 --seed 0 --scan-weight 3 --torch-threads 1
+    python -m export.gvo_train --out export/runs/gvo --steps 6000 --seed 0 --scan-weight 6 --torch-threads 1
 
 The examples include virtual scans of the training meshes and procedural aerial scans
 (export/gvo_data.py, ``--scans``, the default; ``--no-scans``: without them) and smooth noisy
