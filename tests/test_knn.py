@@ -77,6 +77,32 @@ def test_exact_ties_are_ordered_by_index():
         np.testing.assert_array_equal(idx, ref)
 
 
+def test_large_k_rows_equal_brute_force():
+    # Large k takes the buffered result set, the radix-sorted rows and the bound carried over
+    # from the previous query of the kd-tree order.
+    pts = np.random.default_rng(5).normal(size=(3000, 3)) * [1.0, 0.5, 0.05]
+    dist, idx = nglo_rt.knn(pts, 512)
+    ref_idx, ref_d = brute_force(pts, pts, 512)
+    np.testing.assert_array_equal(idx, ref_idx)
+    np.testing.assert_allclose(dist, ref_d, rtol=1e-6)
+
+
+def test_large_k_exact_ties_are_ordered_by_index():
+    g = np.arange(10, dtype=np.float64)
+    pts = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    pts = pts[np.random.default_rng(4).permutation(len(pts))]
+    dist, idx = nglo_rt.knn(pts, 300)
+    np.testing.assert_array_equal(idx, brute_force(pts, pts, 300)[0])
+
+
+def test_large_k_on_coincident_points():
+    pts = np.zeros((600, 3))
+    dist, idx = nglo_rt.knn(pts, 500)
+    for i in (0, 1, 299, 599):
+        assert idx[i].tolist() == [i] + [j for j in range(600) if j != i][:499]
+    np.testing.assert_array_equal(dist, 0.0)
+
+
 def test_duplicate_points_self_first_then_by_index():
     base = np.random.default_rng(4).random((30, 3))
     pts = np.concatenate([base, base, base])  # every point three times

@@ -5,6 +5,8 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdint>
+#include <cstring>
 #include <limits>
 #include <mutex>
 #include <numeric>
@@ -70,10 +72,16 @@ class KnnResultBase {
     bool operator<(const Entry& o) const { return d2 < o.d2 || (d2 == o.d2 && key < o.key); }
   };
 
-  KnnResultBase(std::vector<Entry>& buffer, std::size_t k, std::int64_t self)
-      : buf_(buffer), k_(k), self_(self) {
+  // bound2: a squared distance the k nearest all lie strictly within (infinity: none known);
+  // the tree then skips everything beyond it from the start.
+  KnnResultBase(std::vector<Entry>& buffer, std::size_t k, std::int64_t self, double bound2)
+      : buf_(buffer), k_(k), self_(self), bound_(bound2) {
     buf_.clear();
   }
+
+  std::size_t size() const { return buf_.size(); }
+  // The squared distance of the last row's farthest entry.
+  double last_d2() const { return last_d2_; }
 
   bool full() const { return buf_.size() >= k_; }
   double worstDist() const { return bound_; }
@@ -90,6 +98,7 @@ class KnnResultBase {
 
   // Writes the buffer (already sorted, at most k entries) as a row; empties it.
   void write_row(std::int64_t* indices, float* distances) {
+    last_d2_ = buf_.empty() ? std::numeric_limits<double>::infinity() : buf_.back().d2;
     for (std::size_t j = 0; j < buf_.size(); ++j) {
       indices[j] = buf_[j].key < 0 ? self_ : buf_[j].key;
       distances[j] = static_cast<float>(std::sqrt(buf_[j].d2));
@@ -100,8 +109,47 @@ class KnnResultBase {
   std::vector<Entry>& buf_;
   std::size_t k_;
   std::int64_t self_;
-  double bound_ = std::numeric_limits<double>::infinity();
+  double bound_;
+  double last_d2_ = std::numeric_limits<double>::infinity();
 };
+
+// Sorts entries by (squared distance, key). Large rows take an LSD radix sort on the distance's
+// bits (non-negative doubles order as their bit patterns; a byte all entries share is skipped),
+// which avoids the branch mispredictions of a comparison sort on random input, then restores key
+// order within runs of equal distance; the result is std::sort's.
+void sort_entries(std::vector<KnnResultBase::Entry>& v) {
+  using Entry = KnnResultBase::Entry;
+  const std::size_t n = v.size();
+  if (n < 128) {
+    std::sort(v.begin(), v.end());
+    return;
+  }
+  thread_local std::vector<Entry> spare;
+  thread_local std::vector<std::uint64_t> bits, spare_bits;
+  spare.resize(n);
+  bits.resize(n);
+  spare_bits.resize(n);
+  for (std::size_t i = 0; i < n; ++i) std::memcpy(&bits[i], &v[i].d2, sizeof(double));
+  for (int shift = 0; shift < 64; shift += 8) {
+    std::size_t count[257] = {};
+    for (std::size_t i = 0; i < n; ++i) ++count[((bits[i] >> shift) & 0xff) + 1];
+    if (count[((bits[0] >> shift) & 0xff) + 1] == n) continue;
+    for (int b = 0; b < 256; ++b) count[b + 1] += count[b];
+    for (std::size_t i = 0; i < n; ++i) {
+      const std::size_t to = count[(bits[i] >> shift) & 0xff]++;
+      spare[to] = v[i];
+      spare_bits[to] = bits[i];
+    }
+    v.swap(spare);
+    bits.swap(spare_bits);
+  }
+  for (std::size_t i = 0; i < n;) {
+    std::size_t j = i + 1;
+    while (j < n && v[j].d2 == v[i].d2) ++j;
+    if (j - i > 1) std::sort(v.begin() + i, v.begin() + j);
+    i = j;
+  }
+}
 
 // For large k: an unsorted buffer of up to 2k entries, cut back to the best k with nth_element
 // when full. O(1) amortised per candidate (a heap costs O(log k) each).
@@ -113,13 +161,14 @@ class OrderedKnnResult : public KnnResultBase {
     const Entry e = entry(d2, index);
     if (have_kth_ && !(e < kth_)) return true;
     buf_.push_back(e);
-    if (buf_.size() == 2 * k_ || (!have_kth_ && buf_.size() == k_)) cut();
+    // Without a bound the first k found give one; with it, the buffer only grows to 2k.
+    if (buf_.size() == 2 * k_ || (!have_kth_ && buf_.size() == k_ && !std::isfinite(bound_))) cut();
     return true;  // never stop the search early
   }
 
   void write(std::int64_t* indices, float* distances) {
-    if (buf_.size() > k_) cut();
-    std::sort(buf_.begin(), buf_.end());
+    sort_entries(buf_);  // all of it: a radix sort costs less than selecting the k first
+    if (buf_.size() > k_) buf_.resize(k_);
     write_row(indices, distances);
   }
 
@@ -302,28 +351,45 @@ struct KnnIndex::Impl {
       buffer.reserve(2 * k);
       std::vector<std::int64_t> row_idx;
       std::vector<float> row_dist;
-      double p[3];
+      double p[3], prev[3];
+      double prev_d2 = std::numeric_limits<double>::infinity();
       for (std::size_t s = b; s < e; ++s) {
         const std::size_t qi = order ? order[s] : s;
         query_at(qi, p);
         const std::int64_t self = self_of(qi);
         auto [ip, dp] = out(qi, row_idx, row_dist);
-        if (k <= kSortedResultMaxK) {
-          search<SortedKnnResult>(buffer, k, self, p, ip, dp);
-        } else {
-          search<OrderedKnnResult>(buffer, k, self, p, ip, dp);
+        // The previous query's k nearest lie within its k-th distance r of it, so within
+        // r + |p - prev| of this one: a bound that is tight when queries follow one another in
+        // space (kd-tree order), and only inflated against rounding.
+        double bound2 = std::numeric_limits<double>::infinity();
+        if (prev_d2 < bound2) {
+          double gap2 = 0;
+          for (int d = 0; d < 3; ++d) gap2 += (p[d] - prev[d]) * (p[d] - prev[d]);
+          const double reach = (std::sqrt(prev_d2) + std::sqrt(gap2)) * (1 + 1e-9);
+          // nanoflann offers only points strictly inside the bound (coincident points: 0)
+          bound2 = std::nextafter(reach * reach, std::numeric_limits<double>::infinity());
         }
+        prev_d2 = k <= kSortedResultMaxK
+                      ? search<SortedKnnResult>(buffer, k, self, bound2, p, ip, dp)
+                      : search<OrderedKnnResult>(buffer, k, self, bound2, p, ip, dp);
+        std::copy(p, p + 3, prev);
         out.done(qi, ip, dp);
       }
     });
   }
 
+  // One row; returns its k-th squared distance.
   template <class Result>
-  void search(std::vector<KnnResultBase::Entry>& buffer, std::size_t k, std::int64_t self,
-              const double* p, std::int64_t* indices, float* distances) const {
-    Result result(buffer, k, self);
+  double search(std::vector<KnnResultBase::Entry>& buffer, std::size_t k, std::int64_t self,
+                double bound2, const double* p, std::int64_t* indices, float* distances) const {
+    Result result(buffer, k, self, bound2);
     tree.findNeighbors(result, p, SearchOptions());
+    // A bound too tight (only rounding could make one) must not leave a row short: search again.
+    if (result.size() < k && bound2 < std::numeric_limits<double>::infinity())
+      return search<Result>(buffer, k, self, std::numeric_limits<double>::infinity(), p, indices,
+                            distances);
     result.write(indices, distances);
+    return result.last_d2();
   }
 
  private:
