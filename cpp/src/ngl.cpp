@@ -78,16 +78,35 @@ QueryPool make_pool(const KnnIndex& index, const std::vector<double>& sigma, dou
   pool.q.resize(3 * m);
   pool.t.resize(3 * m);
   const std::size_t kt = std::min<std::size_t>(o.k_target, n);
-  index.visit(q.data(), m, kt, threads, [&](std::size_t j, const std::int64_t* nb, const float*) {
-    double mean[3] = {0, 0, 0};
-    for (std::size_t a = 0; a < kt; ++a)
-      for (int d = 0; d < 3; ++d) mean[d] += p[3 * nb[a] + d];
-    for (int d = 0; d < 3; ++d) {
-      const double qd = q[3 * j + d] - c[d];
-      pool.q[3 * j + d] = static_cast<float>(qd * scale);
-      pool.t[3 * j + d] = static_cast<float>((qd - mean[d] / double(kt)) * scale);
-    }
-  });
+  // The targets are searched with the queries in the kd-tree order of the points they jitter
+  // (query j jitters point j mod n), so neighbouring searches share cache lines and bounds; a
+  // slice at a time is gathered in that order, and each result goes back to its query j.
+  const std::size_t* leaf = index.leaf_order();
+  std::vector<std::size_t> order;
+  order.reserve(m);
+  for (std::size_t round = 0; round * n < m; ++round)
+    for (std::size_t t = 0; t < n; ++t)
+      if (round * n + leaf[t] < m) order.push_back(round * n + leaf[t]);
+  constexpr std::size_t kSlice = 1 << 16;
+  std::vector<double> slice;
+  for (std::size_t s0 = 0; s0 < m; s0 += kSlice) {
+    const std::size_t len = std::min(kSlice, m - s0);
+    slice.resize(3 * len);
+    for (std::size_t s = 0; s < len; ++s)
+      std::copy(&q[3 * order[s0 + s]], &q[3 * order[s0 + s]] + 3, &slice[3 * s]);
+    index.visit(slice.data(), len, kt, threads,
+                [&](std::size_t s, const std::int64_t* nb, const float*) {
+                  const std::size_t j = order[s0 + s];
+                  double mean[3] = {0, 0, 0};
+                  for (std::size_t a = 0; a < kt; ++a)
+                    for (int d = 0; d < 3; ++d) mean[d] += p[3 * nb[a] + d];
+                  for (int d = 0; d < 3; ++d) {
+                    const double qd = q[3 * j + d] - c[d];
+                    pool.q[3 * j + d] = static_cast<float>(qd * scale);
+                    pool.t[3 * j + d] = static_cast<float>((qd - mean[d] / double(kt)) * scale);
+                  }
+                });
+  }
   return pool;
 }
 
