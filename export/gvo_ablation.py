@@ -86,12 +86,15 @@ def bench_set(threads: int) -> ScaleSet:
     return ScaleSet(*(np.concatenate(out[k]) for k in FIELDS), names)
 
 
+def cloud_rmse(err: np.ndarray, ss: ScaleSet) -> dict:
+    """Each cloud's RMSE (deg) of the per-point errors (radians), by cloud name."""
+    return {ss.names[c]: float(np.degrees(np.sqrt(np.mean(err[ss.cloud == c] ** 2))))
+            for c in np.unique(ss.cloud)}
+
+
 def category_rmse(err: np.ndarray, ss: ScaleSet) -> dict:
     """Mean over clouds of each cloud's RMSE (deg), per category, as the benchmark averages."""
-    per_cloud = {}
-    for c in np.unique(ss.cloud):
-        m = ss.cloud == c
-        per_cloud[ss.names[c]] = float(np.degrees(np.sqrt(np.mean(err[m] ** 2))))
+    per_cloud = cloud_rmse(err, ss)
     out = {}
     for cat in datasets.CATEGORIES:
         vals = [v for k, v in per_cloud.items() if k.split("/")[1] == cat]

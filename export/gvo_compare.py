@@ -40,7 +40,7 @@ from nglo_rt.bench import datasets
 from .gvo_data import (FEATURES_VERSION, FIELDS, SCAN_CATEGORIES, ScaleSet, add_examples, cached,
                        cached_scale_set)
 from .gvo_export import load_net
-from .gvo_train import rmse_deg, split_held_out, validate
+from .gvo_train import split_held_out, validate
 
 
 def held_out_table(nets: dict, cache: Path, threads: int) -> tuple[list[str], dict]:
@@ -118,7 +118,7 @@ def load_scan_set(threads: int, cache: Path | None) -> ScaleSet:
 def scans_table(nets: dict, threads: int, cache: Path | None = None) -> tuple[list[str], dict]:
     """RMSE_U (deg, every point) of each model's blend per scan-benchmark cloud, averaged per
     group and over all clouds as ``nglo-rt bench scans`` averages (its "nglo_rt full" rows)."""
-    from .gvo_ablation import variant_errors
+    from .gvo_ablation import cloud_rmse, variant_errors
 
     data = load_scan_set(threads, cache)
     res = {name: cloud_rmse(variant_errors(net, data, "blend"), data) for name, net in nets.items()}
@@ -132,11 +132,6 @@ def scans_table(nets: dict, threads: int, cache: Path | None = None) -> tuple[li
         lines.append(f"| {name} | " + " | ".join(f"{x:.3f}" for x in cells)
                      + f" | {np.mean(list(r.values())):.3f} |")
     return lines, res
-
-
-def cloud_rmse(err: np.ndarray, ss: ScaleSet) -> dict:
-    """Each cloud's RMSE (deg) of the per-point errors (radians)."""
-    return {name: rmse_deg(err[ss.cloud == i]) for i, name in enumerate(ss.names)}
 
 
 def bunny(threads: int) -> int:

@@ -118,30 +118,25 @@ class KnnResultBase {
 // which avoids the branch mispredictions of a comparison sort on random input, then restores key
 // order within runs of equal distance; the result is std::sort's.
 void sort_entries(std::vector<KnnResultBase::Entry>& v) {
-  using Entry = KnnResultBase::Entry;
   const std::size_t n = v.size();
   if (n < 128) {
     std::sort(v.begin(), v.end());
     return;
   }
-  thread_local std::vector<Entry> spare;
-  thread_local std::vector<std::uint64_t> bits, spare_bits;
+  auto digit = [](const KnnResultBase::Entry& e, int shift) {
+    std::uint64_t bits;
+    std::memcpy(&bits, &e.d2, sizeof bits);
+    return static_cast<std::size_t>((bits >> shift) & 0xff);
+  };
+  thread_local std::vector<KnnResultBase::Entry> spare;
   spare.resize(n);
-  bits.resize(n);
-  spare_bits.resize(n);
-  for (std::size_t i = 0; i < n; ++i) std::memcpy(&bits[i], &v[i].d2, sizeof(double));
   for (int shift = 0; shift < 64; shift += 8) {
     std::size_t count[257] = {};
-    for (std::size_t i = 0; i < n; ++i) ++count[((bits[i] >> shift) & 0xff) + 1];
-    if (count[((bits[0] >> shift) & 0xff) + 1] == n) continue;
+    for (const auto& e : v) ++count[digit(e, shift) + 1];
+    if (count[digit(v[0], shift) + 1] == n) continue;
     for (int b = 0; b < 256; ++b) count[b + 1] += count[b];
-    for (std::size_t i = 0; i < n; ++i) {
-      const std::size_t to = count[(bits[i] >> shift) & 0xff]++;
-      spare[to] = v[i];
-      spare_bits[to] = bits[i];
-    }
+    for (const auto& e : v) spare[count[digit(e, shift)]++] = e;
     v.swap(spare);
-    bits.swap(spare_bits);
   }
   for (std::size_t i = 0; i < n;) {
     std::size_t j = i + 1;
