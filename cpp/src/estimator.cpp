@@ -107,7 +107,7 @@ EstimateInfo Estimator::estimate(const double* points, std::size_t n, const Esti
   detail::Stopwatch clock, total;
   check_request(points, n, o, normals, confidence, refine(), min_points());
   const bool tiled = o.tile_points != 0 && n > o.tile_points;
-  const std::vector<double> scaled =
+  std::vector<double> scaled =
       tiled ? std::vector<double>() : detail::scaled_to_unit_extent(points, n);
 
   const Impl::Scope scope(s, o.interrupted);
@@ -118,6 +118,7 @@ EstimateInfo Estimator::estimate(const double* points, std::size_t n, const Esti
   }
 
   const KnnIndex index(scaled.data(), n);  // shared by NGL and GVO
+  scaled = std::vector<double>();          // the index keeps its own copy
   NglOptions ngl = s.options.ngl;
   ngl.seed = o.seed;
   // The ray check needs an inside: it serves the outward side (and tells Auto whether there is one).

@@ -37,16 +37,20 @@ void check(const NglOptions& o, std::size_t n) {
   if (!(o.learning_rate > 0)) bad("learning_rate must be > 0");
 }
 
-// Centre on the bounding box and scale its largest extent to 1 (float64, then float32).
-std::vector<float> normalised(const KnnIndex& index, double* scale_out) {
+// The factor that scales the indexed points' largest extent to 1.
+double unit_scale(const KnnIndex& index) {
   const std::size_t n = index.size();
   const double* p = index.centred_points();  // already centred on the bounding box
   double ext = 0;
   for (std::size_t i = 0; i < 3 * n; ++i) ext = std::max(ext, std::fabs(p[i]));
-  const double scale = ext > 0 ? 0.5 / ext : 1.0;
-  std::vector<float> out(3 * n);
-  for (std::size_t i = 0; i < 3 * n; ++i) out[i] = static_cast<float>(p[i] * scale);
-  *scale_out = scale;
+  return ext > 0 ? 0.5 / ext : 1.0;
+}
+
+// The indexed points centred on the bounding box and scaled by unit_scale (float32).
+std::vector<float> normalised(const KnnIndex& index, double scale) {
+  const double* p = index.centred_points();
+  std::vector<float> out(3 * index.size());
+  for (std::size_t i = 0; i < out.size(); ++i) out[i] = static_cast<float>(p[i] * scale);
   return out;
 }
 
@@ -80,23 +84,26 @@ QueryPool make_pool(const KnnIndex& index, const std::vector<double>& sigma, dou
   const std::size_t kt = std::min<std::size_t>(o.k_target, n);
   // The targets are searched with the queries in the kd-tree order of the points they jitter
   // (query j jitters point j mod n), so neighbouring searches share cache lines and bounds; a
-  // slice at a time is gathered in that order, and each result goes back to its query j.
+  // slice at a time is gathered in that order (round by round over the points), and each result
+  // goes back to its query j.
   const std::size_t* leaf = index.leaf_order();
-  std::vector<std::size_t> order;
-  order.reserve(m);
-  for (std::size_t round = 0; round * n < m; ++round)
-    for (std::size_t t = 0; t < n; ++t)
-      if (round * n + leaf[t] < m) order.push_back(round * n + leaf[t]);
   constexpr std::size_t kSlice = 1 << 16;
+  std::vector<std::size_t> order;  // the slice's queries
   std::vector<double> slice;
-  for (std::size_t s0 = 0; s0 < m; s0 += kSlice) {
-    const std::size_t len = std::min(kSlice, m - s0);
+  const std::size_t rounds_end = ((m + n - 1) / n) * n;  // whole rounds over the points
+  for (std::size_t next = 0; next < rounds_end;) {
+    order.clear();
+    for (; next < rounds_end && order.size() < kSlice; ++next) {
+      const std::size_t j = (next / n) * n + leaf[next % n];
+      if (j < m) order.push_back(j);
+    }
+    const std::size_t len = order.size();
     slice.resize(3 * len);
     for (std::size_t s = 0; s < len; ++s)
-      std::copy(&q[3 * order[s0 + s]], &q[3 * order[s0 + s]] + 3, &slice[3 * s]);
+      std::copy(&q[3 * order[s]], &q[3 * order[s]] + 3, &slice[3 * s]);
     index.visit(slice.data(), len, kt, threads,
                 [&](std::size_t s, const std::int64_t* nb, const float*) {
-                  const std::size_t j = order[s0 + s];
+                  const std::size_t j = order[s];
                   double mean[3] = {0, 0, 0};
                   for (std::size_t a = 0; a < kt; ++a)
                     for (int d = 0; d < 3; ++d) mean[d] += p[3 * nb[a] + d];
@@ -238,8 +245,8 @@ std::size_t turn_inward_patches(const double* points, std::size_t n, int num_thr
   const int threads = resolve_threads(num_threads);
   const std::vector<double> scaled = detail::scaled_to_unit_extent(points, n);
   KnnIndex index(scaled.data(), n);
-  double scale = 1;
-  const std::vector<float> x = normalised(index, &scale);
+  const double scale = unit_scale(index);
+  const std::vector<float> x = normalised(index, scale);
   ParityRows rows(n);
   const std::size_t k = std::min(n, kNoiseNeighbours + 1);
   const double* xyz = index.centred_points();
@@ -273,8 +280,7 @@ NglReport ngl_fit(const KnnIndex& index, const NglOptions& o, int threads, float
   if (normals == nullptr) throw std::invalid_argument("normals is a null pointer");
   const std::size_t n = index.size();
   check(o, n);
-  double scale = 1;
-  const std::vector<float> x = normalised(index, &scale);
+  const double scale = unit_scale(index);
   std::vector<double> sigma;
   std::vector<float> axis;
   ParityRows rows(n);
@@ -282,8 +288,9 @@ NglReport ngl_fit(const KnnIndex& index, const NglOptions& o, int threads, float
   Stopwatch clock;
   sigma_and_axes(index, o, threads, sigma, axis, rows);
   report.seconds.neighbours = clock.lap();
-  const QueryPool pool = make_pool(index, sigma, scale, o, threads);
+  QueryPool pool = make_pool(index, sigma, scale, o, threads);
   report.seconds.queries = clock.lap();
+  sigma = std::vector<double>();
 
   const detail::MlpLayout layout(o.shape);
   std::vector<float> params = mlp_initial_parameters(o.shape, o.init_radius, o.seed);
@@ -336,18 +343,22 @@ NglReport ngl_fit(const KnnIndex& index, const NglOptions& o, int threads, float
   }
 
   report.seconds.fit = clock.lap();
+  pool = QueryPool();  // the large buffers go before the ray check allocates its own
+  const std::vector<float> x = normalised(index, scale);  // made only now: a smaller peak
   // Gradient at every point.
   wt.update(layout, params.data());
-  std::vector<float> f(n), g(3 * n);
-  detail::parallel_for(n, 4096, threads, [&](std::size_t b, std::size_t e) {
-    detail::MlpWorkspace w(layout, 256);
-    w.eval(params.data(), wt, &x[3 * b], e - b, &f[b], &g[3 * b]);
-  });
-  for (std::size_t i = 0; i < n; ++i) {
-    const float* gi = &g[3 * i];
-    const double len = std::sqrt(double(gi[0]) * gi[0] + double(gi[1]) * gi[1] + double(gi[2]) * gi[2]);
-    for (int d = 0; d < 3; ++d)
-      normals[3 * i + d] = len > 0 ? static_cast<float>(gi[d] / len) : (d == 2 ? 1.0f : 0.0f);
+  {
+    std::vector<float> f(n), g(3 * n);
+    detail::parallel_for(n, 4096, threads, [&](std::size_t b, std::size_t e) {
+      detail::MlpWorkspace w(layout, 256);
+      w.eval(params.data(), wt, &x[3 * b], e - b, &f[b], &g[3 * b]);
+    });
+    for (std::size_t i = 0; i < n; ++i) {
+      const float* gi = &g[3 * i];
+      const double len = std::sqrt(double(gi[0]) * gi[0] + double(gi[1]) * gi[1] + double(gi[2]) * gi[2]);
+      for (int d = 0; d < 3; ++d)
+        normals[3 * i + d] = len > 0 ? static_cast<float>(gi[d] / len) : (d == 2 ? 1.0f : 0.0f);
+    }
   }
   if (!o.gradient_axis) {  // the PCA axis, on the side the gradient points to
     for (std::size_t i = 0; i < n; ++i) {
@@ -357,6 +368,7 @@ NglReport ngl_fit(const KnnIndex& index, const NglOptions& o, int threads, float
       for (int d = 0; d < 3; ++d) v[d] = sign * a[d];
     }
   }
+  axis = std::vector<float>();
   report.seconds.field = clock.lap();
   const double vote = outward_vote(x.data(), normals, n);
   report.flipped = vote < 0.5;
