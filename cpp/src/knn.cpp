@@ -113,34 +113,36 @@ class KnnResultBase {
   double last_d2_ = std::numeric_limits<double>::infinity();
 };
 
-// Sorts entries by (squared distance, key). Large rows take an LSD radix sort on the distance's
-// bits (non-negative doubles order as their bit patterns; a byte all entries share is skipped),
-// which avoids the branch mispredictions of a comparison sort on random input, then restores key
-// order within runs of equal distance; the result is std::sort's.
+// Sorts entries by (squared distance, key). Large rows take an LSD radix sort on the upper 32
+// bits of the distance (non-negative doubles order as their bit patterns; a byte all entries
+// share is skipped), which avoids the branch mispredictions of a comparison sort on random
+// input, then put each run of entries whose upper bits agree (rare but for ties) in full
+// (distance, key) order; the result is std::sort's.
 void sort_entries(std::vector<KnnResultBase::Entry>& v) {
   const std::size_t n = v.size();
   if (n < 128) {
     std::sort(v.begin(), v.end());
     return;
   }
-  auto digit = [](const KnnResultBase::Entry& e, int shift) {
+  auto high = [](const KnnResultBase::Entry& e) {
     std::uint64_t bits;
     std::memcpy(&bits, &e.d2, sizeof bits);
-    return static_cast<std::size_t>((bits >> shift) & 0xff);
+    return static_cast<std::uint32_t>(bits >> 32);
   };
   thread_local std::vector<KnnResultBase::Entry> spare;
   spare.resize(n);
-  for (int shift = 0; shift < 64; shift += 8) {
+  for (int shift = 0; shift < 32; shift += 8) {
     std::size_t count[257] = {};
-    for (const auto& e : v) ++count[digit(e, shift) + 1];
-    if (count[digit(v[0], shift) + 1] == n) continue;
+    for (const auto& e : v) ++count[((high(e) >> shift) & 0xff) + 1];
+    if (count[((high(v[0]) >> shift) & 0xff) + 1] == n) continue;
     for (int b = 0; b < 256; ++b) count[b + 1] += count[b];
-    for (const auto& e : v) spare[count[digit(e, shift)]++] = e;
+    for (const auto& e : v) spare[count[(high(e) >> shift) & 0xff]++] = e;
     v.swap(spare);
   }
   for (std::size_t i = 0; i < n;) {
     std::size_t j = i + 1;
-    while (j < n && v[j].d2 == v[i].d2) ++j;
+    const std::uint32_t h = high(v[i]);
+    while (j < n && high(v[j]) == h) ++j;
     if (j - i > 1) std::sort(v.begin() + i, v.begin() + j);
     i = j;
   }

@@ -14,14 +14,37 @@ namespace {
 // Weighted sums of one fit: total weight, first and second moments of the offsets.
 struct Moments {
   double w0 = 0, s1[3] = {0, 0, 0}, s2[3][3] = {{0, 0, 0}, {0, 0, 0}, {0, 0, 0}};
-  void add(double w, const double* u) {
-    w0 += w;
-    for (int r = 0; r < 3; ++r) {
-      s1[r] += w * u[r];
-      for (int c = r; c < 3; ++c) s2[r][c] += w * u[r] * u[c];
-    }
-  }
 };
+
+// The moments of the k nearest offsets u under the weights (1 - (d / radius)^2)^2, plain and
+// times agree4 (guided). The sums run in locals, which the compiler keeps in registers (in the
+// struct they went through memory at every term); each is the same sum in the same order.
+void weighted_moments(const double (*u)[3], const double* agree4, const float* dist,
+                      std::size_t k, double radius, Moments& plain, Moments& guided) {
+  double pw = 0, p0 = 0, p1 = 0, p2 = 0, p00 = 0, p01 = 0, p02 = 0, p11 = 0, p12 = 0, p22 = 0;
+  double gw = 0, g0 = 0, g1 = 0, g2 = 0, g00 = 0, g01 = 0, g02 = 0, g11 = 0, g12 = 0, g22 = 0;
+  for (std::size_t j = 0; j < k; ++j) {
+    const double q = double(dist[j]) / radius;
+    const double w = (1.0 - q * q) * (1.0 - q * q);
+    const double x = u[j][0], y = u[j][1], z = u[j][2];
+    const double wx = w * x, wy = w * y, wz = w * z;
+    pw += w, p0 += wx, p1 += wy, p2 += wz;
+    p00 += wx * x, p01 += wx * y, p02 += wx * z, p11 += wy * y, p12 += wy * z, p22 += wz * z;
+    const double v = w * agree4[j];
+    const double vx = v * x, vy = v * y, vz = v * z;
+    gw += v, g0 += vx, g1 += vy, g2 += vz;
+    g00 += vx * x, g01 += vx * y, g02 += vx * z, g11 += vy * y, g12 += vy * z, g22 += vz * z;
+  }
+  auto store = [](Moments& m, double w, double a, double b, double c, double aa, double ab,
+                  double ac, double bb, double bc, double cc) {
+    m.w0 = w;
+    m.s1[0] = a, m.s1[1] = b, m.s1[2] = c;
+    m.s2[0][0] = aa, m.s2[0][1] = ab, m.s2[0][2] = ac, m.s2[1][1] = bb, m.s2[1][2] = bc;
+    m.s2[2][2] = cc;
+  };
+  store(plain, pw, p0, p1, p2, p00, p01, p02, p11, p12, p22);
+  store(guided, gw, g0, g1, g2, g00, g01, g02, g11, g12, g22);
+}
 
 // The candidate's axis and its first kOwnFeatures features from its moments.
 void fit_candidate(const Moments& m, double radius, double r0, double plain_w0, const float* guide,
@@ -160,12 +183,7 @@ void fit_row(const double* xyz, const float* guides, std::size_t i, const std::i
     const std::size_t k = kScales[s];
     const double radius = std::max(double(dist[k - 1]), 1e-300);
     Moments plain, guided;
-    for (std::size_t j = 0; j < k; ++j) {
-      const double q = double(dist[j]) / radius;
-      const double w = (1.0 - q * q) * (1.0 - q * q);
-      plain.add(w, u[j]);
-      guided.add(w * agree4[j], u[j]);
-    }
+    weighted_moments(u, agree4, dist, k, radius, plain, guided);
     const std::size_t t = kScaleCount + s;
     fit_candidate(plain, radius, r0, plain.w0, gi, axes + 3 * s, features + kScaleFeatures * s);
     fit_candidate(guided, radius, r0, plain.w0, gi, axes + 3 * t, features + kScaleFeatures * t);
