@@ -54,8 +54,27 @@ using SearchOptions = nanoflann::SearchParameters;
 using SearchOptions = nanoflann::SearchParams;
 #endif
 
-using Tree = nanoflann::KDTreeSingleIndexAdaptor<nanoflann::L2_Simple_Adaptor<double, PointArray>,
-                                                 PointArray, 3, std::size_t>;
+// Squared Euclidean distance in 3-D for the tree, written out: nanoflann's L2_Simple_Adaptor
+// loops over the dimension, which the compiler left as a loop. The same sum in the same order
+// (0 + d0^2 + d1^2 + d2^2), so the same bits.
+struct SquaredDistance3 {
+  using ElementType = double;
+  using DistanceType = double;
+  const PointArray& data;
+  explicit SquaredDistance3(const PointArray& points) : data(points) {}
+  template <class Index>
+  double evalMetric(const double* a, const Index b, std::size_t) const {
+    const double* q = data.xyz.data() + 3 * static_cast<std::size_t>(b);
+    const double d0 = a[0] - q[0], d1 = a[1] - q[1], d2 = a[2] - q[2];
+    return d0 * d0 + d1 * d1 + d2 * d2;
+  }
+  template <class U, class V>
+  double accum_dist(const U a, const V b, std::size_t) const {
+    return (a - b) * (a - b);
+  }
+};
+
+using Tree = nanoflann::KDTreeSingleIndexAdaptor<SquaredDistance3, PointArray, 3, std::size_t>;
 
 // What both result sets share: candidates are ordered by (squared distance, key), where key is
 // the point index, or -1 for the query point itself in a self query so that it always comes
