@@ -367,7 +367,7 @@ struct KnnIndex::Impl {
       buffer.reserve(2 * k);
       std::vector<std::int64_t> row_idx;
       std::vector<float> row_dist;
-      double p[3], prev[3];
+      double p[3], prev[3] = {0, 0, 0};  // prev is read once a row exists
       double prev_d2 = std::numeric_limits<double>::infinity();
       for (std::size_t s = b; s < e; ++s) {
         const std::size_t qi = order ? order[s] : s;
