@@ -112,7 +112,14 @@ void fit_jet(const double (*u)[3], const float* dist, std::size_t k, double radi
   t2[0] = n[1] * t1[2] - n[2] * t1[1];
   t2[1] = n[2] * t1[0] - n[0] * t1[2];
   t2[2] = n[0] * t1[1] - n[1] * t1[0];
-  double m[6][6] = {}, b[6] = {}, zz = 0, w0 = 0;
+  // The weighted normal equations sum_j w_j phi_j phi_j^T and sum_j w_j phi_j z_j over the
+  // basis phi = (1, x, y, x^2, xy, y^2), lower triangle only. Written out term by term so the sums
+  // stay in registers (in arrays they went through memory); each is the sum of
+  // (w phi_r) phi_c in neighbour order, where w phi_0 = w exactly.
+  double m00 = 0, m10 = 0, m11 = 0, m20 = 0, m21 = 0, m22 = 0, m30 = 0, m31 = 0, m32 = 0,
+         m33 = 0, m40 = 0, m41 = 0, m42 = 0, m43 = 0, m44 = 0, m50 = 0, m51 = 0, m52 = 0,
+         m53 = 0, m54 = 0, m55 = 0;
+  double b0 = 0, b1 = 0, b2 = 0, b3 = 0, b4 = 0, b5 = 0, zz = 0, w0 = 0;
   for (std::size_t j = 0; j < k; ++j) {
     const double q = double(dist[j]) / radius;
     const double w = (1.0 - q * q) * (1.0 - q * q);
@@ -120,14 +127,21 @@ void fit_jet(const double (*u)[3], const float* dist, std::size_t k, double radi
     const double x = (v[0] * t1[0] + v[1] * t1[1] + v[2] * t1[2]) / radius;
     const double y = (v[0] * t2[0] + v[1] * t2[1] + v[2] * t2[2]) / radius;
     const double z = (v[0] * n[0] + v[1] * n[1] + v[2] * n[2]) / radius;
-    const double phi[6] = {1.0, x, y, x * x, x * y, y * y};
-    for (int r = 0; r < 6; ++r) {
-      b[r] += w * phi[r] * z;
-      for (int c = 0; c <= r; ++c) m[r][c] += w * phi[r] * phi[c];
-    }
+    const double p1 = x, p2 = y, p3 = x * x, p4 = x * y, p5 = y * y;
+    const double w1 = w * p1, w2 = w * p2, w3 = w * p3, w4 = w * p4, w5 = w * p5;
+    b0 += w * z, b1 += w1 * z, b2 += w2 * z, b3 += w3 * z, b4 += w4 * z, b5 += w5 * z;
+    m00 += w;
+    m10 += w1, m11 += w1 * p1;
+    m20 += w2, m21 += w2 * p1, m22 += w2 * p2;
+    m30 += w3, m31 += w3 * p1, m32 += w3 * p2, m33 += w3 * p3;
+    m40 += w4, m41 += w4 * p1, m42 += w4 * p2, m43 += w4 * p3, m44 += w4 * p4;
+    m50 += w5, m51 += w5 * p1, m52 += w5 * p2, m53 += w5 * p3, m54 += w5 * p4, m55 += w5 * p5;
     zz += w * z * z;
     w0 += w;
   }
+  double m[6][6] = {{m00}, {m10, m11}, {m20, m21, m22}, {m30, m31, m32, m33},
+                    {m40, m41, m42, m43, m44}, {m50, m51, m52, m53, m54, m55}};
+  const double b[6] = {b0, b1, b2, b3, b4, b5};
   double c[6];
   for (int r = 0; r < 6; ++r) c[r] = b[r];
   std::fill(f, f + kOwnFeatures, 0.0f);
