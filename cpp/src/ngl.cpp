@@ -355,7 +355,8 @@ NglReport ngl_fit(const KnnIndex& index, const NglOptions& o, int threads, float
     });
     for (std::size_t i = 0; i < n; ++i) {
       const float* gi = &g[3 * i];
-      const double len = std::sqrt(double(gi[0]) * gi[0] + double(gi[1]) * gi[1] + double(gi[2]) * gi[2]);
+      const double len =
+          std::sqrt(double(gi[0]) * gi[0] + double(gi[1]) * gi[1] + double(gi[2]) * gi[2]);
       for (int d = 0; d < 3; ++d)
         normals[3 * i + d] = len > 0 ? static_cast<float>(gi[d] / len) : (d == 2 ? 1.0f : 0.0f);
     }
