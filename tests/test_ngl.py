@@ -53,6 +53,19 @@ def test_same_seed_same_result_for_any_thread_count():
                               ngl_normals(pts, settings=raw, seed=4)[0])
 
 
+@pytest.mark.parametrize("queries_per_point", [2.5, 0.3])
+def test_query_pools_of_other_sizes_are_searched_whole_and_thread_independent(queries_per_point):
+    # Several rounds over the points with a partial last one, and fewer queries than points: the
+    # pool's targets are searched a slice at a time in kd order and must land on their queries.
+    pts, gt = _torus(3000, np.random.default_rng(5))
+    raw = dataclasses.replace(FAST, gradient_axis=True, queries_per_point=queries_per_point)
+    a, _ = ngl_normals(pts, settings=raw, num_threads=1)
+    np.testing.assert_array_equal(a, ngl_normals(pts, settings=raw, num_threads=2)[0])
+    assert ((a * gt).sum(1) > 0).mean() > 0.95
+    one = dataclasses.replace(raw, queries_per_point=1.0)
+    assert not np.array_equal(a, ngl_normals(pts, settings=one, num_threads=1)[0])
+
+
 def test_estimate_without_refinement_returns_unit_normals_in_input_order():
     pts, gt = _torus(2000, np.random.default_rng(5))
     n = nglo_rt.estimate(pts, refine=False, num_threads=2)
