@@ -206,3 +206,34 @@ def test_c_api_side_rules_equal_python():
         assert status == 1 and b"orient" in lib.nglo_last_error()
     finally:
         lib.nglo_estimator_destroy(est)
+
+
+def _grazing_votes(points, sensors, normals, band=0.2, voters=16):
+    """Cosines to the sensors, and for the normals within `band` of grazing the weighted votes of
+    their nearest neighbours (for, total), as the viewpoint rule defines them."""
+    t = sensors - points
+    cos = np.sum(normals * t, axis=1) / np.linalg.norm(t, axis=1)
+    grazing = np.abs(cos) < band
+    near = cKDTree(points).query(points[grazing], k=voters + 1)[1][:, 1:]
+    clear = np.where(np.abs(cos) >= band, np.abs(cos) - band, 0.0)
+    agree = np.einsum("mkd,md->mk", normals[near].astype(np.float64), normals[grazing]) ** 3
+    return cos, grazing, np.sum(clear[near] * agree, 1), np.sum(clear[near] * np.abs(agree), 1)
+
+
+def test_viewpoint_grazing_normals_take_their_clear_neighbours_side():
+    # A single view of a bench mesh with its parts seen edge-on (arms, ears): normals facing the
+    # sensor clearly keep facing it, and none near grazing is left against a 70 % majority of
+    # its clearly seen neighbours (its own few degrees of error should not decide its side).
+    pytest.importorskip("open3d")
+    from nglo_rt.bench import datasets, scans
+
+    if not list((datasets.default_mesh_dir() / "bench").glob("stuffedtoy.*")):
+        pytest.skip("benchmark meshes not found")
+    clouds, _ = scans.build_clouds(groups=["virtual single"], shapes=["stuffedtoy"])
+    for cloud in clouds:
+        normals = nglo_rt.estimate(cloud.points, viewpoint=cloud.sensors, num_threads=2)
+        cos, grazing, vote, total = _grazing_votes(cloud.points, cloud.sensors, normals)
+        assert grazing.any()
+        assert np.all(cos[~grazing] > 0)
+        against = (total > 0) & (vote < (1 - 2 * 0.7) * total)
+        assert not against.any(), f"{cloud.name}: {against.sum()} grazing normals against their neighbours"

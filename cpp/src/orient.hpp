@@ -14,7 +14,8 @@ namespace nglo::detail {
 // Orient::Outward and closed clouds under Orient::Auto keep NGL's outward side. Direction and
 // viewpoint: the whole field is first turned so that most normals face the target, then each
 // normal facing away from it by more than kGrazing (as a cosine) is turned round; normals seen
-// at grazing angles keep the field's side. Under these rules and for open clouds under
+// at grazing angles keep the field's side, except under viewpoint, where those within
+// kGrazingBand take the side of their clearly seen neighbours (settle_grazing in orient.cpp). Under these rules and for open clouds under
 // Orient::Auto the field is first made consistent across each connected sheet (sheets.hpp;
 // `index` holds the points, any scale); then an open terrain-like cloud faces up, and any other
 // open cloud the side it bulges to (see face_bulge in orient.cpp). When `field` is given (n x 3,
@@ -53,6 +54,12 @@ constexpr double kClosedDecided = 0.5;
 
 // Normals within this cosine of perpendicular to their target keep the field's side.
 constexpr double kGrazing = 0.1;
+// Viewpoint (not tiled clouds): normals within this cosine of perpendicular to their sensor take
+// the side of their kGrazingVoters nearest neighbours that face theirs clearly (orient.cpp,
+// settle_grazing).
+constexpr double kGrazingBand = 0.2;
+constexpr std::size_t kGrazingVoters = 16;
+constexpr double kGrazingMajority = 0.7;
 // Auto: an open cloud with at least this share of normals within 30 deg of the z axis is a
 // terrain-like sheet and faces up: the consistent field is turned to face up on the whole, then
 // each normal still facing down by more than 60 deg (n_z < -kClearlyDown) is turned one by one.

@@ -248,8 +248,8 @@ def estimate(
         normal that is not seen at a grazing angle faces that way (terrain: ``"up"`` = +z).
     viewpoint : array_like, shape (3,) or (N, 3), optional
         The sensor position, or one per point, in the cloud's units: each normal faces its
-        sensor (normals seen at grazing angles keep the consistent field's side). Replaces
-        ``orient``.
+        sensor; normals seen near grazing take the side of their neighbours that face their
+        sensors clearly. Replaces ``orient``.
     refine : bool
         ``True`` (default): NGL's normals refined by GVO on every point. ``False``: NGL alone,
         about twice as fast, less accurate.
