@@ -220,7 +220,8 @@ def _grazing_votes(points, sensors, normals, band=0.2, voters=16):
     return cos, grazing, np.sum(clear[near] * agree, 1), np.sum(clear[near] * np.abs(agree), 1)
 
 
-def test_viewpoint_grazing_normals_take_their_clear_neighbours_side():
+@pytest.mark.parametrize("tile_points", [0, 10_000])  # whole, and in tiles (each with its margin)
+def test_viewpoint_grazing_normals_take_their_clear_neighbours_side(tile_points):
     # A single view of a bench mesh with its parts seen edge-on (arms, ears): normals facing the
     # sensor clearly keep facing it, and none near grazing is left against a 70 % majority of
     # its clearly seen neighbours (its own few degrees of error should not decide its side).
@@ -231,7 +232,9 @@ def test_viewpoint_grazing_normals_take_their_clear_neighbours_side():
         pytest.skip("benchmark meshes not found")
     clouds, _ = scans.build_clouds(groups=["virtual single"], shapes=["stuffedtoy"])
     for cloud in clouds:
-        normals = nglo_rt.estimate(cloud.points, viewpoint=cloud.sensors, num_threads=2)
+        normals, info = nglo_rt.estimate(cloud.points, viewpoint=cloud.sensors, num_threads=2,
+                                         tile_points=tile_points, return_info=True)
+        assert (info.tiles > 1) == (tile_points > 0)
         cos, grazing, vote, total = _grazing_votes(cloud.points, cloud.sensors, normals)
         assert grazing.any()
         assert np.all(cos[~grazing] > 0)

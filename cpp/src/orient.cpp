@@ -44,60 +44,6 @@ double face_targets(std::size_t n, Target&& target, float* normals, double toler
   return double(turned) / double(n);
 }
 
-// After face_targets: the side of each normal seen near grazing (|cosine| to its target below
-// kGrazingBand) is decided by its kGrazingVoters nearest neighbours instead, those facing their
-// targets clearly (|cosine| above the band; they already face them), weighted by how clearly
-// (|cosine| - band) and by how closely their normals agree with it (n_i . n_j, cubed: the sign
-// kept, neighbours across an edge count little): it is turned when the weight against its side
-// exceeds kGrazingMajority of the whole. Near grazing one normal's few degrees of error decide
-// its side; its clearly seen neighbours on the same surface do not share that doubt. A normal
-// without such a majority keeps its side. The votes read the normals as face_targets
-// left them (no band normal votes), so the result does not depend on the order or on threads.
-// Returns the number turned.
-template <class Target>
-std::size_t settle_grazing(const KnnIndex& index, int threads, std::size_t n, Target&& target,
-                           float* normals) {
-  std::vector<double> clear(n, 0.0);
-  std::vector<std::int64_t> band;
-  for (std::size_t i = 0; i < n; ++i) {
-    double t[3];
-    target(i, t);
-    const double len = std::sqrt(t[0] * t[0] + t[1] * t[1] + t[2] * t[2]);
-    if (!(len > 0) || !std::isfinite(len)) continue;  // no target: neither votes nor is decided
-    const float* v = normals + 3 * i;
-    const double c = std::fabs(v[0] * t[0] + v[1] * t[1] + v[2] * t[2]) / len;
-    if (c < kGrazingBand)
-      band.push_back(static_cast<std::int64_t>(i));
-    else
-      clear[i] = c - kGrazingBand;
-  }
-  const std::size_t k = std::min<std::size_t>(kGrazingVoters + 1, n);
-  if (band.empty() || k < 2) return 0;
-  std::vector<signed char> turn(band.size(), 0);
-  index.visit_rows(band.data(), band.size(), k, threads,
-                   [&](std::size_t s, const std::int64_t* nb, const float*) {
-                     const float* a = normals + 3 * band[s];
-                     double vote = 0, total = 0;
-                     for (std::size_t j = 1; j < k; ++j) {
-                       const float* b = normals + 3 * nb[j];
-                       const double d = double(a[0]) * b[0] + double(a[1]) * b[1] +
-                                        double(a[2]) * b[2];
-                       vote += clear[nb[j]] * d * d * d;
-                       total += clear[nb[j]] * std::fabs(d * d * d);
-                     }
-                     // against: (total - vote) / 2 > kGrazingMajority * total
-                     turn[s] = total > 0 && vote < (1 - 2 * kGrazingMajority) * total;
-                   });
-  std::size_t turned = 0;
-  for (std::size_t s = 0; s < band.size(); ++s) {
-    if (!turn[s]) continue;
-    float* v = normals + 3 * band[s];
-    for (int d = 0; d < 3; ++d) v[d] = -v[d];
-    ++turned;
-  }
-  return turned;
-}
-
 double vertical_share(const float* normals, std::size_t n) {
   std::size_t vertical = 0;
   for (std::size_t i = 0; i < n; ++i) vertical += std::fabs(normals[3 * i + 2]) >= kCos30;
@@ -225,8 +171,9 @@ void side_rule(const double* points, std::size_t n, const KnnIndex* index, int t
       };
       info.turned = face_targets(n, towards_sensor, normals);
       if (index)
-        info.turned += double(settle_grazing(*index, threads, n, towards_sensor, normals)) /
-                       double(n);
+        info.turned +=
+            double(settle_grazing(*index, nullptr, n, threads, points, options, normals)) /
+            double(n);
       return;
     }
     case Orient::Auto:
@@ -266,6 +213,57 @@ void side_rule(const double* points, std::size_t n, const KnnIndex* index, int t
 }
 
 }  // namespace
+
+std::size_t settle_grazing(const KnnIndex& index, const std::uint32_t* ids, std::size_t decide,
+                           int threads, const double* points, const EstimateOptions& options,
+                           float* normals) {
+  const std::size_t m = index.size();
+  auto id = [ids](std::size_t j) { return ids ? std::size_t(ids[j]) : j; };
+  const double* s = options.viewpoints;
+  const std::size_t stride = options.viewpoint_count == 1 ? 0 : 3;
+  std::vector<double> clear(m, 0.0);  // (|cosine| - band) of the clear normals, else 0
+  std::vector<std::int64_t> band;     // subset rows of the normals near grazing, to decide
+  for (std::size_t j = 0; j < m; ++j) {
+    const std::size_t i = id(j);
+    double t[3];
+    for (int d = 0; d < 3; ++d) t[d] = s[stride * i + d] - points[3 * i + d];
+    const double len = std::sqrt(t[0] * t[0] + t[1] * t[1] + t[2] * t[2]);
+    if (!(len > 0) || !std::isfinite(len)) continue;  // at the sensor: neither votes nor decided
+    const float* v = normals + 3 * i;
+    const double c = std::fabs(v[0] * t[0] + v[1] * t[1] + v[2] * t[2]) / len;
+    if (c >= kGrazingBand)
+      clear[j] = c - kGrazingBand;
+    else if (j < decide)
+      band.push_back(static_cast<std::int64_t>(j));
+  }
+  const std::size_t k = std::min<std::size_t>(kGrazingVoters + 1, m);
+  if (band.empty() || k < 2) return 0;
+  std::vector<signed char> turn(band.size(), 0);
+  index.visit_rows(band.data(), band.size(), k, threads,
+                   [&](std::size_t r, const std::int64_t* nb, const float*) {
+                     const float* a = normals + 3 * id(std::size_t(band[r]));
+                     double vote = 0, total = 0, weight = 0;
+                     for (std::size_t j = 1; j < k; ++j) {
+                       const float* b = normals + 3 * id(std::size_t(nb[j]));
+                       const double d = double(a[0]) * b[0] + double(a[1]) * b[1] +
+                                        double(a[2]) * b[2];
+                       vote += clear[nb[j]] * d * d * d;
+                       total += clear[nb[j]] * std::fabs(d * d * d);
+                       weight += clear[nb[j]];
+                     }
+                     // against: (total - vote) / 2 > kGrazingMajority * total
+                     turn[r] = total > kGrazingAgreement * weight &&
+                               vote < (1 - 2 * kGrazingMajority) * total;
+                   });
+  std::size_t turned = 0;
+  for (std::size_t r = 0; r < band.size(); ++r) {
+    if (!turn[r]) continue;
+    float* v = normals + 3 * id(std::size_t(band[r]));
+    for (int d = 0; d < 3; ++d) v[d] = -v[d];
+    ++turned;
+  }
+  return turned;
+}
 
 void apply_side_rule(const double* points, std::size_t n, const KnnIndex& index, int threads,
                      const EstimateOptions& options, float* normals, EstimateInfo& info,

@@ -2,6 +2,7 @@
 #pragma once
 
 #include <cstddef>
+#include <cstdint>
 
 #include "nglo_rt/estimator.hpp"
 #include "nglo_rt/knn.hpp"
@@ -15,9 +16,9 @@ namespace nglo::detail {
 // viewpoint: the whole field is first turned so that most normals face the target, then each
 // normal facing away from it by more than kGrazing (as a cosine) is turned round; normals seen
 // at grazing angles keep the field's side, except under viewpoint, where those within
-// kGrazingBand take the side of their clearly seen neighbours (settle_grazing in orient.cpp). Under these rules and for open clouds under
-// Orient::Auto the field is first made consistent across each connected sheet (sheets.hpp;
-// `index` holds the points, any scale); then an open terrain-like cloud faces up, and any other
+// kGrazingBand take the side of their clearly seen neighbours (settle_grazing). Under these
+// rules and for open clouds under Orient::Auto the field is first made consistent across each
+// connected sheet (sheets.hpp; `index` holds the points, any scale); then an open terrain-like cloud faces up, and any other
 // open cloud the side it bulges to (see face_bulge in orient.cpp). When `field` is given (n x 3,
 // NGL's normals, whose sides refined `normals` were given), Auto decides an open cloud's rule on
 // it and carries its turns over to `normals` point by point; the up and view rules' per-point
@@ -45,6 +46,23 @@ void apply_tiled_side_rule(const double* points, std::size_t n, const EstimateOp
 void face_single_view(const KnnIndex& layers, int threads, float* normals, std::size_t n,
                       EstimateInfo& info, double* direction = nullptr);
 
+// Viewpoint, after the per-point facing: each normal seen near grazing (|cosine| to its sensor
+// below kGrazingBand) takes the side of its kGrazingVoters nearest neighbours that face their
+// sensors clearly, each weighted by how clearly (|cosine| - band) and by how closely its normal
+// agrees (n_i . n_j, cubed: the sign kept, a neighbour across an edge counts little); it is
+// turned when more than kGrazingMajority of that weight is against its side, and the voters'
+// normals are not all nearly perpendicular to its own (the weighted mean of |n_i . n_j|^3 at
+// least kGrazingAgreement, about 68 degrees: a wall's neighbours on the roof and the ground say
+// nothing about which side the wall faces). Near grazing a
+// normal's own few degrees of error decide its side; its neighbours seen head-on on the same
+// surface do not share that doubt. `index` holds the points ids[0..index.size()) of the cloud
+// (any scale; ids null: all n points in order); the first `decide` of them are decided, the
+// others only vote (a tile's margin). Votes read only clear normals, which no call turns, so
+// tiles may be settled one after another in any order. Returns the number turned.
+std::size_t settle_grazing(const KnnIndex& index, const std::uint32_t* ids, std::size_t decide,
+                           int threads, const double* points, const EstimateOptions& options,
+                           float* normals);
+
 // A cloud encloses an inside when at least this share of the ray-parity check's rays decide.
 // Closed benchmark and training clouds decide 63-100 % of their rays; open sheets, single range
 // views and their occlusion holes well under half (views of complex shapes about 10-25 %, where
@@ -54,12 +72,12 @@ constexpr double kClosedDecided = 0.5;
 
 // Normals within this cosine of perpendicular to their target keep the field's side.
 constexpr double kGrazing = 0.1;
-// Viewpoint (not tiled clouds): normals within this cosine of perpendicular to their sensor take
-// the side of their kGrazingVoters nearest neighbours that face theirs clearly (orient.cpp,
-// settle_grazing).
+// Viewpoint: normals within this cosine of perpendicular to their sensor take the side of
+// their kGrazingVoters nearest neighbours that face theirs clearly (settle_grazing).
 constexpr double kGrazingBand = 0.2;
 constexpr std::size_t kGrazingVoters = 16;
 constexpr double kGrazingMajority = 0.7;
+constexpr double kGrazingAgreement = 0.05;
 // Auto: an open cloud with at least this share of normals within 30 deg of the z axis is a
 // terrain-like sheet and faces up: the consistent field is turned to face up on the whole, then
 // each normal still facing down by more than 60 deg (n_z < -kClearlyDown) is turned one by one.

@@ -338,6 +338,25 @@ class Collector {
     info.tiles_turned = double(turned) / double(n);
     info.sheet_turned = p.sheets ? double(sheet_turned_) / double(tile_points_total_) : 0.0;
     detail::apply_tiled_side_rule(points_, n, o, normals_, info);
+    if (o.orient == Orient::Viewpoint) {  // grazing normals, tile by tile with their margins
+      std::size_t settled = 0;
+      std::vector<std::uint32_t> rows, margin, owner;
+      std::vector<double> xyz;
+      for (std::size_t t = 0; t < tiles; ++t) {
+        rows.assign(plan.order.begin() + std::ptrdiff_t(plan.begin[t]),
+                    plan.order.begin() + std::ptrdiff_t(plan.begin[t + 1]));
+        detail::tile_margin(plan, points_, t, p.margin[t], margin, owner);
+        const std::size_t own = rows.size();
+        rows.insert(rows.end(), margin.begin(), margin.end());
+        xyz.resize(3 * rows.size());
+        for (std::size_t j = 0; j < rows.size(); ++j)
+          for (int d = 0; d < 3; ++d) xyz[3 * j + d] = points_[3 * std::size_t(rows[j]) + d];
+        const KnnIndex index(xyz.data(), rows.size());
+        settled += detail::settle_grazing(index, rows.data(), own, threads, points_, o, normals_);
+        detail::check_interrupt();
+      }
+      info.turned += double(settled) / double(n);
+    }
     if (info.side == SideRule::Bulge) {  // a single view? its layers, seen in the sample
       std::vector<double> xs(3 * ns);
       for (std::size_t j = 0; j < ns; ++j)
