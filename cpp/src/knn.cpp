@@ -16,6 +16,7 @@
 #include <utility>
 #include <vector>
 
+#include "kd_boxes.hpp"
 #include "parallel.hpp"
 
 #if !defined(NANOFLANN_VERSION) || NANOFLANN_VERSION < 0x140
@@ -224,6 +225,13 @@ class SortedKnnResult : public KnnResultBase {
   void write(std::int64_t* indices, float* distances) { write_row(indices, distances); }
 };
 
+// Self queries of large k first look for their k nearest within r + kGuessStep x |p - prev| (r:
+// the k-th distance of the query before, prev): the k-th distance changes less than the step
+// between queries, and the bound that is sure to hold them, r + |p - prev|, takes in about twice
+// as many points (at k = 512 on a noisy 100k-point cloud); when fewer than k lie within the
+// guess, the sure bound follows.
+constexpr double kGuessStep = 0.25;
+
 // Below this k the sorted array wins; above it the cut-back buffer does (measured, 100k points).
 constexpr std::size_t kSortedResultMaxK = 48;
 
@@ -347,6 +355,16 @@ struct KnnIndex::Impl {
     return order_;
   }
 
+  // The kd order's cells with their boxes (kd_boxes.hpp), for self queries, which run in that
+  // order and know a radius from the query before; null for clouds of 2^32 points or more.
+  const detail::KdBoxes* boxes() const {
+    std::call_once(boxes_once_, [this] {
+      if (cloud.kdtree_get_point_count() < (std::size_t(1) << 32))
+        boxes_ = std::make_unique<detail::KdBoxes>(cloud.xyz, order(), kLeafSize);
+    });
+    return boxes_.get();
+  }
+
   void check_k(std::size_t k) const {
     const std::size_t n = cloud.kdtree_get_point_count();
     if (k < 1 || k > n) {
@@ -361,6 +379,11 @@ struct KnnIndex::Impl {
   template <class QueryAt, class SelfOf, class Out>
   void run(std::size_t m, std::size_t k, int num_threads, const std::size_t* order,
            QueryAt&& query_at, SelfOf&& self_of, Out&& out) const {
+    // Self queries of large k collect their rows by box (kd_boxes.hpp); for small k the radius
+    // from the query before is loose against the k-th distance (the steps between queries are
+    // as long) and nanoflann's shrinking bound wins (measured, 100k points).
+    const bool use_boxes = order != nullptr && k > kSortedResultMaxK && this->boxes() != nullptr;
+    const detail::KdBoxes* boxes = use_boxes ? this->boxes() : nullptr;
     detail::parallel_for(m, kQueryBlock, resolve_threads(num_threads), [&](std::size_t b,
                                                                             std::size_t e) {
       std::vector<KnnResultBase::Entry> buffer;
@@ -377,21 +400,66 @@ struct KnnIndex::Impl {
         // The previous query's k nearest lie within its k-th distance r of it, so within
         // r + |p - prev| of this one: a bound that is tight when queries follow one another in
         // space (kd-tree order), and only inflated against rounding.
-        double bound2 = std::numeric_limits<double>::infinity();
+        double bound2 = std::numeric_limits<double>::infinity(), guess2 = bound2;
         if (prev_d2 < bound2) {
           double gap2 = 0;
           for (int d = 0; d < 3; ++d) gap2 += (p[d] - prev[d]) * (p[d] - prev[d]);
-          const double reach = (std::sqrt(prev_d2) + std::sqrt(gap2)) * (1 + 1e-9);
-          // nanoflann offers only points strictly inside the bound (coincident points: 0)
-          bound2 = std::nextafter(reach * reach, std::numeric_limits<double>::infinity());
+          auto squared = [](double reach) {  // inflated against rounding; nanoflann offers only
+            reach *= 1 + 1e-9;               // points strictly inside (coincident points: 0)
+            return std::nextafter(reach * reach, std::numeric_limits<double>::infinity());
+          };
+          bound2 = squared(std::sqrt(prev_d2) + std::sqrt(gap2));
+          guess2 = squared(std::sqrt(prev_d2) + kGuessStep * std::sqrt(gap2));
         }
-        prev_d2 = k <= kSortedResultMaxK
-                      ? search<SortedKnnResult>(buffer, k, self, bound2, p, ip, dp)
-                      : search<OrderedKnnResult>(buffer, k, self, bound2, p, ip, dp);
+        if (use_boxes && bound2 < std::numeric_limits<double>::infinity())
+          prev_d2 = collect(*boxes, buffer, k, self, guess2, bound2, p, ip, dp);
+        else
+          prev_d2 = k <= kSortedResultMaxK
+                        ? search<SortedKnnResult>(buffer, k, self, bound2, p, ip, dp)
+                        : search<OrderedKnnResult>(buffer, k, self, bound2, p, ip, dp);
         std::copy(p, p + 3, prev);
         out.done(qi, ip, dp);
       }
     });
+  }
+
+  // One row from every point within a radius (kd_boxes.hpp): first within guess2, which holds
+  // the k nearest when it holds k points at all (the k-th nearest is then no farther than the
+  // k-th of them), else within bound2, which holds them; the same row as search() gives, since
+  // both keep the k first by (distance, key) of the points inside.
+  double collect(const detail::KdBoxes& boxes, std::vector<KnnResultBase::Entry>& buffer,
+                 std::size_t k, std::int64_t self, double guess2, double bound2, const double* p,
+                 std::int64_t* indices, float* distances) const {
+    struct Sink {
+      std::vector<KnnResultBase::Entry>& v;
+      std::int64_t self;
+      std::size_t size = 0;
+      void room(std::size_t m) {
+        if (v.size() < size + m) v.resize(std::max(2 * v.size(), size + m));
+      }
+      void put(double d2, std::size_t index, bool keep) {
+        const auto i = static_cast<std::int64_t>(index);
+        v[size] = {d2, i == self ? -1 : i};
+        size += keep;
+      }
+    } sink{buffer, self};
+    boxes.collect(p, guess2, sink);
+    if (sink.size < k && guess2 < bound2) {
+      sink.size = 0;
+      boxes.collect(p, bound2, sink);
+    }
+    buffer.resize(sink.size);
+    if (buffer.size() < k)  // a bound too tight (only rounding could make one): search in full
+      return search<OrderedKnnResult>(buffer, k, self, std::numeric_limits<double>::infinity(), p,
+                                      indices, distances);
+    sort_entries(buffer);
+    const double last = buffer[k - 1].d2;
+    for (std::size_t j = 0; j < k; ++j) {
+      indices[j] = buffer[j].key < 0 ? self : buffer[j].key;
+      distances[j] = static_cast<float>(std::sqrt(buffer[j].d2));
+    }
+    buffer.clear();
+    return last;
   }
 
   // One row; returns its k-th squared distance.
@@ -409,8 +477,9 @@ struct KnnIndex::Impl {
   }
 
  private:
-  mutable std::once_flag order_once_;
+  mutable std::once_flag order_once_, boxes_once_;
   mutable std::vector<std::size_t> order_;
+  mutable std::unique_ptr<detail::KdBoxes> boxes_;
 };
 
 namespace {
