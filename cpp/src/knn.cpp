@@ -151,12 +151,19 @@ void sort_entries(std::vector<KnnResultBase::Entry>& v) {
   };
   thread_local std::vector<KnnResultBase::Entry> spare;
   spare.resize(n);
-  for (int shift = 0; shift < 32; shift += 8) {
-    std::size_t count[257] = {};
-    for (const auto& e : v) ++count[((high(e) >> shift) & 0xff) + 1];
-    if (count[((high(v[0]) >> shift) & 0xff) + 1] == n) continue;
-    for (int b = 0; b < 256; ++b) count[b + 1] += count[b];
-    for (const auto& e : v) spare[count[(high(e) >> shift) & 0xff]++] = e;
+  std::uint32_t count[4][257] = {};  // all four digits' counts in one pass
+  for (const auto& e : v) {
+    const std::uint32_t h = high(e);
+    ++count[0][(h & 0xff) + 1], ++count[1][((h >> 8) & 0xff) + 1];
+    ++count[2][((h >> 16) & 0xff) + 1], ++count[3][(h >> 24) + 1];
+  }
+  const std::uint32_t h0 = high(v[0]);
+  for (int digit = 0; digit < 4; ++digit) {
+    const int shift = 8 * digit;
+    std::uint32_t* c = count[digit];
+    if (c[((h0 >> shift) & 0xff) + 1] == n) continue;  // a byte all entries share
+    for (int b = 0; b < 256; ++b) c[b + 1] += c[b];
+    for (const auto& e : v) spare[c[(high(e) >> shift) & 0xff]++] = e;
     v.swap(spare);
   }
   for (std::size_t i = 0; i < n;) {
