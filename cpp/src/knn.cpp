@@ -362,15 +362,6 @@ struct KnnIndex::Impl {
     return order_;
   }
 
-  // The kd order's cells with their boxes (kd_boxes.hpp), for self queries, which run in that
-  // order and know a radius from the query before; null for clouds of 2^32 points or more.
-  const detail::KdBoxes* boxes() const {
-    std::call_once(boxes_once_, [this] {
-      if (cloud.kdtree_get_point_count() < (std::size_t(1) << 32))
-        boxes_ = std::make_unique<detail::KdBoxes>(cloud.xyz, order(), kLeafSize);
-    });
-    return boxes_.get();
-  }
 
   void check_k(std::size_t k) const {
     const std::size_t n = cloud.kdtree_get_point_count();
@@ -386,11 +377,15 @@ struct KnnIndex::Impl {
   template <class QueryAt, class SelfOf, class Out>
   void run(std::size_t m, std::size_t k, int num_threads, const std::size_t* order,
            QueryAt&& query_at, SelfOf&& self_of, Out&& out) const {
-    // Self queries of large k collect their rows by box (kd_boxes.hpp); for small k the radius
-    // from the query before is loose against the k-th distance (the steps between queries are
-    // as long) and nanoflann's shrinking bound wins (measured, 100k points).
-    const bool use_boxes = order != nullptr && k > kSortedResultMaxK && this->boxes() != nullptr;
-    const detail::KdBoxes* boxes = use_boxes ? this->boxes() : nullptr;
+    // Self queries of large k collect their rows by box (kd_boxes.hpp; made for the call, so
+    // its 4 to 8 bytes a point are not held between calls); for small k the radius from the
+    // query before is loose against the k-th distance (the steps between queries are as long)
+    // and nanoflann's shrinking bound wins (measured, 100k points).
+    std::unique_ptr<detail::KdBoxes> boxes;
+    if (order != nullptr && k > kSortedResultMaxK &&
+        cloud.kdtree_get_point_count() < (std::size_t(1) << 32))
+      boxes = std::make_unique<detail::KdBoxes>(cloud.xyz, this->order(), kLeafSize);
+    const bool use_boxes = boxes != nullptr;
     detail::parallel_for(m, kQueryBlock, resolve_threads(num_threads), [&](std::size_t b,
                                                                             std::size_t e) {
       std::vector<KnnResultBase::Entry> buffer;
@@ -484,9 +479,8 @@ struct KnnIndex::Impl {
   }
 
  private:
-  mutable std::once_flag order_once_, boxes_once_;
+  mutable std::once_flag order_once_;
   mutable std::vector<std::size_t> order_;
-  mutable std::unique_ptr<detail::KdBoxes> boxes_;
 };
 
 namespace {
