@@ -362,7 +362,6 @@ struct KnnIndex::Impl {
     return order_;
   }
 
-
   void check_k(std::size_t k) const {
     const std::size_t n = cloud.kdtree_get_point_count();
     if (k < 1 || k > n) {

@@ -18,11 +18,11 @@ namespace nglo::detail {
 // at grazing angles keep the field's side, except under viewpoint, where those within
 // kGrazingBand take the side of their clearly seen neighbours (settle_grazing). Under these
 // rules and for open clouds under Orient::Auto the field is first made consistent across each
-// connected sheet (sheets.hpp; `index` holds the points, any scale); then an open terrain-like cloud faces up, and any other
-// open cloud the side it bulges to (see face_bulge in orient.cpp). When `field` is given (n x 3,
-// NGL's normals, whose sides refined `normals` were given), Auto decides an open cloud's rule on
-// it and carries its turns over to `normals` point by point; the up and view rules' per-point
-// facing then runs on `normals` (info.turned counts both passes).
+// connected sheet (sheets.hpp; `index` holds the points, any scale); then an open terrain-like
+// cloud faces up, and any other open cloud the side it bulges to (see face_bulge in orient.cpp).
+// When `field` is given (n x 3, NGL's normals, whose sides refined `normals` were given), Auto
+// decides an open cloud's rule on it and carries its turns over to `normals` point by point; the
+// up and view rules' per-point facing then runs on `normals` (info.turned counts both passes).
 void apply_side_rule(const double* points, std::size_t n, const KnnIndex& index, int threads,
                      const EstimateOptions& options, float* normals, EstimateInfo& info,
                      const float* field = nullptr);
@@ -53,9 +53,8 @@ void face_single_view(const KnnIndex& layers, int threads, float* normals, std::
 // turned when more than kGrazingMajority of that weight is against its side, and the voters'
 // normals are not all nearly perpendicular to its own (the weighted mean of |n_i . n_j|^3 at
 // least kGrazingAgreement, about 68 degrees: a wall's neighbours on the roof and the ground say
-// nothing about which side the wall faces). Near grazing a
-// normal's own few degrees of error decide its side; its neighbours seen head-on on the same
-// surface do not share that doubt. `index` holds the points ids[0..index.size()) of the cloud
+// nothing about which side the wall faces). Near grazing a normal's own few degrees of error
+// decide its side; its neighbours seen head-on on the same surface do not share that doubt. `index` holds the points ids[0..index.size()) of the cloud
 // (any scale; ids null: all n points in order); the first `decide` of them are decided, the
 // others only vote (a tile's margin). Votes read only clear normals, which no call turns, so
 // tiles may be settled one after another in any order. Returns the number turned.
