@@ -103,6 +103,28 @@ def test_large_k_on_coincident_points():
     np.testing.assert_array_equal(dist, 0.0)
 
 
+@pytest.mark.parametrize("k", [16, 60, 512])
+def test_ties_beside_many_coincident_points_are_ordered_by_index(k):
+    # A third of the cloud on one spot: rows near it hold a thousand points tied at one
+    # distance, across many cells, of which the lowest indices must be kept (a tree walk that
+    # rounds a cell's distance above its points' could drop some; rows of large k there also
+    # hold far more than k points within their bound, which the box collection cuts back).
+    rng = np.random.default_rng(6)
+    pts = np.concatenate([np.full((1000, 3), 0.25), rng.random((2000, 3))])
+    pts = pts[rng.permutation(len(pts))]
+    d2 = ((pts[:, None, :] - pts[None, :, :]) ** 2).sum(-1)
+    key = np.broadcast_to(np.arange(len(pts)), d2.shape).copy()
+    order = np.lexsort((key, d2), axis=-1)[:, :k]
+    dist, idx = nglo_rt.knn(pts, k, queries=pts)  # separate queries: ties by index alone
+    np.testing.assert_array_equal(idx, order)
+    np.testing.assert_allclose(dist, np.sqrt(np.take_along_axis(d2, order, 1)), atol=1e-12)
+    np.fill_diagonal(key, -1)  # a self query lists each point first, before the points on it
+    order = np.lexsort((key, d2), axis=-1)[:, :k]
+    dist, idx = nglo_rt.knn(pts, k)
+    np.testing.assert_array_equal(idx, order)
+    np.testing.assert_allclose(dist, np.sqrt(np.take_along_axis(d2, order, 1)), atol=1e-12)
+
+
 def test_duplicate_points_self_first_then_by_index():
     base = np.random.default_rng(4).random((30, 3))
     pts = np.concatenate([base, base, base])  # every point three times

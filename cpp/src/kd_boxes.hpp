@@ -27,8 +27,8 @@ class KdBoxes {
 
   // Offers every point of the boxes that reach within bound2 (squared) of p to out: out.room(m)
   // before a leaf of m points, then out.put(d2, index, d2 < bound2) for each (d2 computed as the
-  // tree's metric does, so the same bits), which keeps the point when the flag is set: written
-  // unconditionally and kept by moving the end, so the loop has no branch to mispredict.
+  // tree's metric does, so the same bits), which keeps the point as it sees fit (kept points are
+  // written unconditionally and kept by moving the end, so the loop has no branch to mispredict).
   template <class Out>
   void collect(const double* p, double bound2, Out& out) const {
     if (nodes_.empty()) return;

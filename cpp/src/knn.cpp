@@ -79,8 +79,11 @@ using Tree = nanoflann::KDTreeSingleIndexAdaptor<SquaredDistance3, PointArray, 3
 
 // What both result sets share: candidates are ordered by (squared distance, key), where key is
 // the point index, or -1 for the query point itself in a self query so that it always comes
-// first. worstDist() is one ulp above the current k-th distance so that nanoflann still offers
-// candidates tied with it; addPoint() then decides ties by key, independent of traversal order.
+// first. worstDist() is a relative 1e-9 above the current k-th distance so that nanoflann still
+// offers candidates tied with it (its cell distances are summed step by step and can round a
+// few ulps above the distance of a point on the cell's face: with one ulp of slack, points tied
+// at the k-th distance were lost beside clusters of coincident points); addPoint() then decides
+// ties by key, independent of traversal order.
 class KnnResultBase {
  public:
   using DistanceType = double;  // read by nanoflann >= 1.7
@@ -114,7 +117,9 @@ class KnnResultBase {
     return {d2, i == self_ ? -1 : i};
   }
 
-  void set_kth(double d2) { bound_ = std::nextafter(d2, std::numeric_limits<double>::infinity()); }
+  void set_kth(double d2) {
+    bound_ = std::nextafter(d2 * (1 + 1e-9), std::numeric_limits<double>::infinity());
+  }
 
   // Writes the buffer (already sorted, at most k entries) as a row; empties it.
   void write_row(std::int64_t* indices, float* distances) {
@@ -238,6 +243,10 @@ class SortedKnnResult : public KnnResultBase {
 // as many points (at k = 512 on a noisy 100k-point cloud); when fewer than k lie within the
 // guess, the sure bound follows.
 constexpr double kGuessStep = 0.25;
+// A box collection that finds more than this many times k points cuts them back to k (many
+// coincident points): the rows of a noisy cloud hold 1.2 k within the guess and 2.1 k within the
+// sure bound.
+constexpr std::size_t kCollectLimit = 4;
 
 // Below this k the sorted array wins; above it the cut-back buffer does (measured, 100k points).
 constexpr std::size_t kSortedResultMaxK = 48;
@@ -401,14 +410,14 @@ struct KnnIndex::Impl {
         // The previous query's k nearest lie within its k-th distance r of it, so within
         // r + |p - prev| of this one: a bound that is tight when queries follow one another in
         // space (kd-tree order), and only inflated against rounding.
+        auto squared = [](double reach) {  // inflated against rounding; nanoflann offers only
+          reach *= 1 + 1e-9;               // points strictly inside (coincident points: 0)
+          return std::nextafter(reach * reach, std::numeric_limits<double>::infinity());
+        };
         double bound2 = std::numeric_limits<double>::infinity(), guess2 = bound2;
         if (prev_d2 < bound2) {
           double gap2 = 0;
           for (int d = 0; d < 3; ++d) gap2 += (p[d] - prev[d]) * (p[d] - prev[d]);
-          auto squared = [](double reach) {  // inflated against rounding; nanoflann offers only
-            reach *= 1 + 1e-9;               // points strictly inside (coincident points: 0)
-            return std::nextafter(reach * reach, std::numeric_limits<double>::infinity());
-          };
           bound2 = squared(std::sqrt(prev_d2) + std::sqrt(gap2));
           guess2 = squared(std::sqrt(prev_d2) + kGuessStep * std::sqrt(gap2));
         }
@@ -431,19 +440,36 @@ struct KnnIndex::Impl {
   double collect(const detail::KdBoxes& boxes, std::vector<KnnResultBase::Entry>& buffer,
                  std::size_t k, std::int64_t self, double guess2, double bound2, const double* p,
                  std::int64_t* indices, float* distances) const {
+    // Keeps the points inside the bound; when they fill the buffer (many points coincide, or
+    // the bound is loose), cuts it back to the k first with nth_element and from then on keeps
+    // only points before the k-th of those in (distance, key) order, as OrderedKnnResult does.
+    using Entry = KnnResultBase::Entry;
     struct Sink {
-      std::vector<KnnResultBase::Entry>& v;
+      std::vector<Entry>& v;
       std::int64_t self;
+      std::size_t k, cap;
       std::size_t size = 0;
+      bool cut = false;
+      Entry kth{0.0, 0};
       void room(std::size_t m) {
+        if (size + m > cap) {
+          std::nth_element(v.begin(), v.begin() + std::ptrdiff_t(k - 1),
+                           v.begin() + std::ptrdiff_t(size));
+          kth = v[k - 1];
+          size = k;
+          cut = true;
+        }
         if (v.size() < size + m) v.resize(std::max(2 * v.size(), size + m));
       }
-      void put(double d2, std::size_t index, bool keep) {
+      void put(double d2, std::size_t index, bool inside) {
         const auto i = static_cast<std::int64_t>(index);
-        v[size] = {d2, i == self ? -1 : i};
-        size += keep;
+        const Entry e{d2, i == self ? -1 : i};
+        v[size] = e;
+        size += cut ? (e < kth) : inside;
       }
-    } sink{buffer, self};
+    };
+    const std::size_t cap = std::max<std::size_t>(kCollectLimit * k, 2 * k + 64);
+    Sink sink{buffer, self, k, cap};
     boxes.collect(p, guess2, sink);
     if (sink.size < k && guess2 < bound2) {
       sink.size = 0;
