@@ -393,7 +393,6 @@ struct KnnIndex::Impl {
     if (order != nullptr && k > kSortedResultMaxK &&
         cloud.kdtree_get_point_count() < (std::size_t(1) << 32))
       boxes = std::make_unique<detail::KdBoxes>(cloud.xyz, this->order(), kLeafSize);
-    const bool use_boxes = boxes != nullptr;
     detail::parallel_for(m, kQueryBlock, resolve_threads(num_threads), [&](std::size_t b,
                                                                             std::size_t e) {
       std::vector<KnnResultBase::Entry> buffer;
@@ -421,7 +420,7 @@ struct KnnIndex::Impl {
           bound2 = squared(std::sqrt(prev_d2) + std::sqrt(gap2));
           guess2 = squared(std::sqrt(prev_d2) + kGuessStep * std::sqrt(gap2));
         }
-        if (use_boxes && bound2 < std::numeric_limits<double>::infinity())
+        if (boxes && bound2 < std::numeric_limits<double>::infinity())
           prev_d2 = collect(*boxes, buffer, k, self, guess2, bound2, p, ip, dp);
         else
           prev_d2 = k <= kSortedResultMaxK
@@ -468,8 +467,7 @@ struct KnnIndex::Impl {
         size += cut ? (e < kth) : inside;
       }
     };
-    const std::size_t cap = std::max<std::size_t>(kCollectLimit * k, 2 * k + 64);
-    Sink sink{buffer, self, k, cap};
+    Sink sink{buffer, self, k, kCollectLimit * k};  // k > 48: a cut leaves room for a leaf
     boxes.collect(p, guess2, sink);
     if (sink.size < k && guess2 < bound2) {
       sink.size = 0;
