@@ -4,7 +4,7 @@
 import numpy as np
 import pytest
 
-pytest.importorskip("open3d")
+pytest.importorskip("open3d", exc_type=ImportError)  # also when its system libraries are missing
 
 from nglo_rt.bench import scans  # noqa: E402
 from nglo_rt.bench import virtual_scans as vs  # noqa: E402

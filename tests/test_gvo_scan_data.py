@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("open3d")
+pytest.importorskip("open3d", exc_type=ImportError)  # also when its system libraries are missing
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 gvo_data = pytest.importorskip("export.gvo_data")
 

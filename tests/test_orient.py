@@ -225,7 +225,7 @@ def test_viewpoint_grazing_normals_take_their_clear_neighbours_side(tile_points)
     # A single view of a bench mesh with its parts seen edge-on (arms, ears): normals facing the
     # sensor clearly keep facing it, and none near grazing is left against a 70 % majority of
     # its clearly seen neighbours (its own few degrees of error should not decide its side).
-    pytest.importorskip("open3d")
+    pytest.importorskip("open3d", exc_type=ImportError)  # also when its system libraries are missing
     from nglo_rt.bench import datasets, scans
 
     if not list((datasets.default_mesh_dir() / "bench").glob("stuffedtoy.*")):

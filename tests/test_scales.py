@@ -218,3 +218,41 @@ def test_blend_picks_the_weighted_axis_whatever_the_signs_and_faces_the_side():
     pair = np.array([[[np.sin(t), 0, np.cos(t)], [np.sin(t), 0, -np.cos(t)]]], np.float32)  # -(-sin, 0, cos)
     mid = _core.blend_axes(pair, np.array([[0.5, 0.5]], np.float32), None)
     np.testing.assert_allclose(np.abs(mid[0]), [0, 0, 1], atol=1e-3)
+
+
+FIT_CHILD = r"""
+import sys
+import numpy as np
+from nglo_rt import _core
+rng = np.random.default_rng(11)
+p = rng.normal(size=(3000, 3)) * [1.0, 0.6, 0.3]
+pts = p + 0.01 * rng.normal(size=p.shape)
+index = _core.KnnIndex(pts)
+guides = _core.pca_normals(index, 32, 1)
+axes, features = _core.scale_fits(index, None, guides, 2)
+np.savez(sys.argv[1], axes=axes, features=features)
+"""
+
+
+def test_fit_kernel_sets_give_the_same_bits(tmp_path):
+    # The fits are compiled for the baseline and for AVX2 and picked once per process
+    # (NGLO_RT_KERNELS caps the pick), so each runs in a child. Without fused multiply-adds the
+    # lane sums are the same operations in the same order on every set. (On a CPU without AVX2
+    # both children run the baseline: the test then shows only determinism.)
+    import os
+    import subprocess
+    import sys
+
+    got = []
+    for cap in ("baseline", None):
+        env = dict(os.environ)
+        env.pop("NGLO_RT_KERNELS", None)
+        if cap is not None:
+            env["NGLO_RT_KERNELS"] = cap
+        path = tmp_path / f"{cap}.npz"
+        subprocess.run([sys.executable, "-c", FIT_CHILD, str(path)], env=env, check=True)
+        with np.load(path) as z:
+            got.append((z["axes"], z["features"]))
+    (a0, f0), (a1, f1) = got
+    assert np.array_equal(a0.view(np.uint32), a1.view(np.uint32))
+    assert np.array_equal(f0.view(np.uint32), f1.view(np.uint32))

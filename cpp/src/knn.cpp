@@ -380,17 +380,18 @@ struct KnnIndex::Impl {
   }
 
   // Runs queries order[0..m) (or 0..m), query_at(i, p) giving query i already centred and
-  // self_of(i) the cloud point that query i is (listed first in its row), or -2 for none.
-  // Row i goes to out(i, buffer) -> (indices, distances).
+  // self_of(i) the cloud point that query i is (listed first in its row), or -2 for none
+  // (cloud_points: every query is a cloud point). Row i goes to out(i, buffer) -> (indices,
+  // distances).
   template <class QueryAt, class SelfOf, class Out>
   void run(std::size_t m, std::size_t k, int num_threads, const std::size_t* order,
-           QueryAt&& query_at, SelfOf&& self_of, Out&& out) const {
-    // Self queries of large k collect their rows by box (kd_boxes.hpp; made for the call, so
-    // its 4 to 8 bytes a point are not held between calls); for small k the radius from the
-    // query before is loose against the k-th distance (the steps between queries are as long)
-    // and nanoflann's shrinking bound wins (measured, 100k points).
+           bool cloud_points, QueryAt&& query_at, SelfOf&& self_of, Out&& out) const {
+    // Queries at cloud points of large k collect their rows by box (kd_boxes.hpp; made for the
+    // call, so its 4 to 8 bytes a point are not held between calls); for small k the radius
+    // from the query before is loose against the k-th distance (the steps between queries are
+    // as long) and nanoflann's shrinking bound wins (measured, 100k points).
     std::unique_ptr<detail::KdBoxes> boxes;
-    if (order != nullptr && k > kSortedResultMaxK &&
+    if (cloud_points && k > kSortedResultMaxK &&
         cloud.kdtree_get_point_count() < (std::size_t(1) << 32))
       boxes = std::make_unique<detail::KdBoxes>(cloud.xyz, this->order(), kLeafSize);
     detail::parallel_for(m, kQueryBlock, resolve_threads(num_threads), [&](std::size_t b,
@@ -414,13 +415,17 @@ struct KnnIndex::Impl {
           return std::nextafter(reach * reach, std::numeric_limits<double>::infinity());
         };
         double bound2 = std::numeric_limits<double>::infinity(), guess2 = bound2;
+        bool near = false;  // this query within the previous one's k-th distance of it
         if (prev_d2 < bound2) {
           double gap2 = 0;
           for (int d = 0; d < 3; ++d) gap2 += (p[d] - prev[d]) * (p[d] - prev[d]);
           bound2 = squared(std::sqrt(prev_d2) + std::sqrt(gap2));
           guess2 = squared(std::sqrt(prev_d2) + kGuessStep * std::sqrt(gap2));
+          near = gap2 <= prev_d2;
         }
-        if (boxes && bound2 < std::numeric_limits<double>::infinity())
+        // After a jump (across the kd order's top cells, or rows in no spatial order) the box
+        // bound would take in far more than k points; nanoflann's shrinking bound does not.
+        if (boxes && near)
           prev_d2 = collect(*boxes, buffer, k, self, guess2, bound2, p, ip, dp);
         else
           prev_d2 = k <= kSortedResultMaxK
@@ -561,7 +566,7 @@ void KnnIndex::query(const double* queries, std::size_t m, std::size_t k, int nu
   auto at = [&](std::size_t i, double* p) {
     for (int d = 0; d < 3; ++d) p[d] = queries[3 * i + d] - c[d];
   };
-  impl_->run(m, k, num_threads, nullptr, at, no_self, ArraySink{k, indices, distances});
+  impl_->run(m, k, num_threads, nullptr, false, at, no_self, ArraySink{k, indices, distances});
 }
 
 void KnnIndex::query_self(std::size_t k, int num_threads, std::int64_t* indices,
@@ -574,7 +579,7 @@ void KnnIndex::query_self(std::size_t k, int num_threads, std::int64_t* indices,
     for (int d = 0; d < 3; ++d) p[d] = xyz[3 * i + d];
   };
   // Visiting queries in kd-tree order keeps neighbouring queries on the same cache lines.
-  impl_->run(size(), k, num_threads, impl_->order().data(), at, self_is_query,
+  impl_->run(size(), k, num_threads, impl_->order().data(), true, at, self_is_query,
              ArraySink{k, indices, distances});
 }
 
@@ -584,7 +589,8 @@ void KnnIndex::visit_self(std::size_t k, int num_threads, const RowVisitor& visi
   auto at = [&](std::size_t i, double* p) {
     for (int d = 0; d < 3; ++d) p[d] = xyz[3 * i + d];
   };
-  impl_->run(size(), k, num_threads, impl_->order().data(), at, self_is_query, VisitSink{k, visit});
+  impl_->run(size(), k, num_threads, impl_->order().data(), true, at, self_is_query,
+             VisitSink{k, visit});
 }
 
 void KnnIndex::visit(const double* queries, std::size_t m, std::size_t k, int num_threads,
@@ -598,7 +604,7 @@ void KnnIndex::visit(const double* queries, std::size_t m, std::size_t k, int nu
   auto at = [&](std::size_t i, double* p) {
     for (int d = 0; d < 3; ++d) p[d] = queries[3 * i + d] - c[d];
   };
-  impl_->run(m, k, num_threads, nullptr, at, no_self, VisitSink{k, visit});
+  impl_->run(m, k, num_threads, nullptr, false, at, no_self, VisitSink{k, visit});
 }
 
 void KnnIndex::visit_rows(const std::int64_t* rows, std::size_t m, std::size_t k, int num_threads,
@@ -617,7 +623,7 @@ void KnnIndex::visit_rows(const std::int64_t* rows, std::size_t m, std::size_t k
     for (int d = 0; d < 3; ++d) p[d] = xyz[3 * rows[s] + d];
   };
   auto self_of = [&](std::size_t s) { return rows[s]; };
-  impl_->run(m, k, num_threads, nullptr, at, self_of, VisitSink{k, visit});
+  impl_->run(m, k, num_threads, nullptr, true, at, self_of, VisitSink{k, visit});
 }
 
 const std::size_t* KnnIndex::leaf_order() const { return impl_->order().data(); }

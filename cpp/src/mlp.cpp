@@ -2,12 +2,13 @@
 
 #include <algorithm>
 #include <cmath>
-#include <cstdlib>
 #include <cstring>
 #include <random>
 #include <stdexcept>
 
-#if defined(__x86_64__) || defined(__i386__)
+#include "cpu_level.hpp"
+
+#ifdef NGLO_RT_X86_KERNELS
 #include <immintrin.h>
 #endif
 
@@ -89,8 +90,7 @@ inline void store(float* p, const V& v) { std::memcpy(p, &v, sizeof v); }
 template <class V>
 inline void madd(V& acc, float s, const V& b) { acc += s * b; }
 
-#if defined(__x86_64__) || defined(__i386__)
-#define NGLO_RT_X86_KERNELS 1
+#ifdef NGLO_RT_X86_KERNELS
 // Fused (one rounding) in the AVX2 and AVX-512 sets: explicit, so that it does not depend on the
 // compiler's contraction rules; both sets give the same bits.
 __attribute__((target("avx2,fma"))) inline void madd(Vec8& acc, float s, const Vec8& b) {
@@ -457,21 +457,11 @@ NGLO_RT_KERNEL_SET(avx512, __attribute__((target("avx512f,avx2,fma"), flatten)),
 #endif
 #undef NGLO_RT_KERNEL_SET
 
-// The best set the CPU runs; NGLO_RT_KERNELS=baseline|avx2|avx512 caps it (tests, comparisons).
+// The best set the CPU runs (cpu_level.hpp: NGLO_RT_KERNELS caps it).
 KernelSet pick_kernels() {
-  int level = 0;
 #ifdef NGLO_RT_X86_KERNELS
-  __builtin_cpu_init();
-  if (__builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma")) level = 1;
-  if (level == 1 && __builtin_cpu_supports("avx512f")) level = 2;
-#endif
-  if (const char* cap = std::getenv("NGLO_RT_KERNELS")) {
-    if (std::strcmp(cap, "baseline") == 0) level = 0;
-    if (std::strcmp(cap, "avx2") == 0) level = std::min(level, 1);
-  }
-#ifdef NGLO_RT_X86_KERNELS
-  if (level == 2) return avx512_set;
-  if (level == 1) return avx2_set;
+  if (kernel_level() == kAvx512) return avx512_set;
+  if (kernel_level() == kAvx2) return avx2_set;
 #endif
   return baseline_set;
 }

@@ -2,48 +2,69 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstring>
 #include <stdexcept>
 #include <string>
 
+#include "cpu_level.hpp"
 #include "eigen3.hpp"
 
 namespace nglo {
 
 namespace {
 
+// The neighbour sums run in kLanes lanes (neighbour j in lane j % kLanes, the lanes added
+// pairwise at the end): the compiler vectorises them for the instruction set the kernel is
+// built for (fit_row_baseline / fit_row_avx2 below), and without fused multiply-adds every set
+// gives the same bits. Every scale holds a multiple of kLanes neighbours.
+constexpr std::size_t kLanes = 4;
+typedef double Lanes __attribute__((vector_size(kLanes * sizeof(double))));
+static_assert(kScales[0] % kLanes == 0, "scales must fill whole lane groups");
+
+inline Lanes lanes_at(const double* p) {
+  Lanes v;
+  std::memcpy(&v, p, sizeof v);
+  return v;
+}
+inline double lane_sum(const Lanes& v) { return (v[0] + v[1]) + (v[2] + v[3]); }
+
+// One point's neighbourhood, structure of arrays (self first, ascending distance): offsets from
+// the point, distances, and the guide agreement (g_i . g_j)^4.
+struct Neighbourhood {
+  static constexpr std::size_t K = kScales[kScaleCount - 1];
+  alignas(32) double x[K], y[K], z[K], dist[K], agree4[K];
+};
+
 // Weighted sums of one fit: total weight, first and second moments of the offsets.
 struct Moments {
   double w0 = 0, s1[3] = {0, 0, 0}, s2[3][3] = {{0, 0, 0}, {0, 0, 0}, {0, 0, 0}};
 };
 
-// The moments of the k nearest offsets u under the weights (1 - (d / radius)^2)^2, plain and
-// times agree4 (guided). The sums run in locals, which the compiler keeps in registers (in the
-// struct they went through memory at every term); each is the same sum in the same order.
-void weighted_moments(const double (*u)[3], const double* agree4, const float* dist,
-                      std::size_t k, double radius, Moments& plain, Moments& guided) {
-  double pw = 0, p0 = 0, p1 = 0, p2 = 0, p00 = 0, p01 = 0, p02 = 0, p11 = 0, p12 = 0, p22 = 0;
-  double gw = 0, g0 = 0, g1 = 0, g2 = 0, g00 = 0, g01 = 0, g02 = 0, g11 = 0, g12 = 0, g22 = 0;
-  for (std::size_t j = 0; j < k; ++j) {
-    const double q = double(dist[j]) / radius;
-    const double w = (1.0 - q * q) * (1.0 - q * q);
-    const double x = u[j][0], y = u[j][1], z = u[j][2];
-    const double wx = w * x, wy = w * y, wz = w * z;
-    pw += w, p0 += wx, p1 += wy, p2 += wz;
-    p00 += wx * x, p01 += wx * y, p02 += wx * z, p11 += wy * y, p12 += wy * z, p22 += wz * z;
-    const double v = w * agree4[j];
-    const double vx = v * x, vy = v * y, vz = v * z;
-    gw += v, g0 += vx, g1 += vy, g2 += vz;
-    g00 += vx * x, g01 += vx * y, g02 += vx * z, g11 += vy * y, g12 += vy * z, g22 += vz * z;
+// The rim weights (1 - (d / radius)^2)^2 of neighbours [j, j + kLanes).
+inline Lanes rim_weights(const Neighbourhood& nb, std::size_t j, double inv_radius) {
+  const Lanes q = lanes_at(nb.dist + j) * inv_radius;
+  const Lanes c = 1.0 - q * q;
+  return c * c;
+}
+
+// The moments of the k nearest offsets under the rim weights, times agree4 when guided.
+template <bool Guided>
+inline Moments weighted_moments(const Neighbourhood& nb, std::size_t k, double inv_radius) {
+  Lanes sw{}, sx{}, sy{}, sz{}, sxx{}, sxy{}, sxz{}, syy{}, syz{}, szz{};
+  for (std::size_t j = 0; j < k; j += kLanes) {
+    Lanes w = rim_weights(nb, j, inv_radius);
+    if (Guided) w *= lanes_at(nb.agree4 + j);
+    const Lanes x = lanes_at(nb.x + j), y = lanes_at(nb.y + j), z = lanes_at(nb.z + j);
+    const Lanes wx = w * x, wy = w * y, wz = w * z;
+    sw += w, sx += wx, sy += wy, sz += wz;
+    sxx += wx * x, sxy += wx * y, sxz += wx * z, syy += wy * y, syz += wy * z, szz += wz * z;
   }
-  auto store = [](Moments& m, double w, double a, double b, double c, double aa, double ab,
-                  double ac, double bb, double bc, double cc) {
-    m.w0 = w;
-    m.s1[0] = a, m.s1[1] = b, m.s1[2] = c;
-    m.s2[0][0] = aa, m.s2[0][1] = ab, m.s2[0][2] = ac, m.s2[1][1] = bb, m.s2[1][2] = bc;
-    m.s2[2][2] = cc;
-  };
-  store(plain, pw, p0, p1, p2, p00, p01, p02, p11, p12, p22);
-  store(guided, gw, g0, g1, g2, g00, g01, g02, g11, g12, g22);
+  Moments m;
+  m.w0 = lane_sum(sw);
+  m.s1[0] = lane_sum(sx), m.s1[1] = lane_sum(sy), m.s1[2] = lane_sum(sz);
+  m.s2[0][0] = lane_sum(sxx), m.s2[0][1] = lane_sum(sxy), m.s2[0][2] = lane_sum(sxz);
+  m.s2[1][1] = lane_sum(syy), m.s2[1][2] = lane_sum(syz), m.s2[2][2] = lane_sum(szz);
+  return m;
 }
 
 // The candidate's axis and its first kOwnFeatures features from its moments.
@@ -94,11 +115,11 @@ bool solve6(double m[6][6], double b[6], double tiny) {
   return true;
 }
 
-// The jet candidate of one scale (scales.hpp): the quadric over the k nearest offsets u under
+// The jet candidate of one scale (scales.hpp): the quadric over the k nearest offsets under
 // the plain fit's weights, in the frame of that fit's axis `plane`, coordinates over the radius.
 // Where the quadric is not determined (e.g. the points lie on one scan line) it is the plane.
-void fit_jet(const double (*u)[3], const float* dist, std::size_t k, double radius, double r0,
-             const float* plane, const float* guide, float* a, float* f) {
+void fit_jet(const Neighbourhood& nb, std::size_t k, double radius, double r0, const float* plane,
+             const float* guide, float* a, float* f) {
   const double n[3] = {plane[0], plane[1], plane[2]};
   int least = 0;
   for (int d = 1; d < 3; ++d)
@@ -112,33 +133,47 @@ void fit_jet(const double (*u)[3], const float* dist, std::size_t k, double radi
   t2[0] = n[1] * t1[2] - n[2] * t1[1];
   t2[1] = n[2] * t1[0] - n[0] * t1[2];
   t2[2] = n[0] * t1[1] - n[1] * t1[0];
-  // The weighted normal equations sum_j w_j phi_j phi_j^T and sum_j w_j phi_j z_j over the
-  // basis phi = (1, x, y, x^2, xy, y^2), lower triangle only. Written out term by term so the sums
-  // stay in registers (in arrays they went through memory); each is the sum of
-  // (w phi_r) phi_c in neighbour order, where w phi_0 = w exactly.
-  double m00 = 0, m10 = 0, m11 = 0, m20 = 0, m21 = 0, m22 = 0, m30 = 0, m31 = 0, m32 = 0,
-         m33 = 0, m40 = 0, m41 = 0, m42 = 0, m43 = 0, m44 = 0, m50 = 0, m51 = 0, m52 = 0,
-         m53 = 0, m54 = 0, m55 = 0;
-  double b0 = 0, b1 = 0, b2 = 0, b3 = 0, b4 = 0, b5 = 0, zz = 0, w0 = 0;
-  for (std::size_t j = 0; j < k; ++j) {
-    const double q = double(dist[j]) / radius;
-    const double w = (1.0 - q * q) * (1.0 - q * q);
-    const double* v = u[j];
-    const double x = (v[0] * t1[0] + v[1] * t1[1] + v[2] * t1[2]) / radius;
-    const double y = (v[0] * t2[0] + v[1] * t2[1] + v[2] * t2[2]) / radius;
-    const double z = (v[0] * n[0] + v[1] * n[1] + v[2] * n[2]) / radius;
-    const double p1 = x, p2 = y, p3 = x * x, p4 = x * y, p5 = y * y;
-    const double w1 = w * p1, w2 = w * p2, w3 = w * p3, w4 = w * p4, w5 = w * p5;
-    b0 += w * z, b1 += w1 * z, b2 += w2 * z, b3 += w3 * z, b4 += w4 * z, b5 += w5 * z;
-    m00 += w;
-    m10 += w1, m11 += w1 * p1;
-    m20 += w2, m21 += w2 * p1, m22 += w2 * p2;
-    m30 += w3, m31 += w3 * p1, m32 += w3 * p2, m33 += w3 * p3;
-    m40 += w4, m41 += w4 * p1, m42 += w4 * p2, m43 += w4 * p3, m44 += w4 * p4;
-    m50 += w5, m51 += w5 * p1, m52 += w5 * p2, m53 += w5 * p3, m54 += w5 * p4, m55 += w5 * p5;
-    zz += w * z * z;
-    w0 += w;
+  // The frame coordinates over the radius and the weights, then the weighted normal equations
+  // sum_j w_j phi_j phi_j^T and sum_j w_j phi_j z_j over the basis phi = (1, x, y, x^2, xy, y^2)
+  // from the 15 distinct monomials x^a y^b (a + b <= 4) they hold, in two passes that keep
+  // their sums in registers.
+  constexpr std::size_t K = kScales[kJetScale[kJetCount - 1]];
+  alignas(32) double X[K], Y[K], Z[K], W[K];
+  const double inv_radius = 1.0 / radius;
+  for (std::size_t j = 0; j < k; j += kLanes) {
+    const Lanes ux = lanes_at(nb.x + j), uy = lanes_at(nb.y + j), uz = lanes_at(nb.z + j);
+    const Lanes x = (ux * t1[0] + uy * t1[1] + uz * t1[2]) * inv_radius;
+    const Lanes y = (ux * t2[0] + uy * t2[1] + uz * t2[2]) * inv_radius;
+    const Lanes z = (ux * n[0] + uy * n[1] + uz * n[2]) * inv_radius;
+    const Lanes w = rim_weights(nb, j, inv_radius);
+    std::memcpy(X + j, &x, sizeof x), std::memcpy(Y + j, &y, sizeof y);
+    std::memcpy(Z + j, &z, sizeof z), std::memcpy(W + j, &w, sizeof w);
   }
+  Lanes s00{}, s10{}, s01{}, s20{}, s11{}, s02{}, s30{}, s21{}, s12{}, s03{};
+  for (std::size_t j = 0; j < k; j += kLanes) {
+    const Lanes x = lanes_at(X + j), y = lanes_at(Y + j), w = lanes_at(W + j);
+    const Lanes wx = w * x, wy = w * y, wxx = wx * x, wxy = wx * y, wyy = wy * y;
+    s00 += w, s10 += wx, s01 += wy, s20 += wxx, s11 += wxy, s02 += wyy;
+    s30 += wxx * x, s21 += wxx * y, s12 += wxy * y, s03 += wyy * y;
+  }
+  Lanes s40{}, s31{}, s22{}, s13{}, s04{}, t0{}, tx{}, ty{}, txx{}, txy{}, tyy{}, tz{};
+  for (std::size_t j = 0; j < k; j += kLanes) {
+    const Lanes x = lanes_at(X + j), y = lanes_at(Y + j), z = lanes_at(Z + j), w = lanes_at(W + j);
+    const Lanes wxx = w * x * x, wxy = w * x * y, wyy = w * y * y, wz = w * z;
+    s40 += wxx * x * x, s31 += wxx * x * y, s22 += wxx * y * y, s13 += wxy * y * y;
+    s04 += wyy * y * y;
+    const Lanes wzx = wz * x, wzy = wz * y;
+    t0 += wz, tx += wzx, ty += wzy, txx += wzx * x, txy += wzx * y, tyy += wzy * y;
+    tz += wz * z;
+  }
+  const double m00 = lane_sum(s00), m10 = lane_sum(s10), m20 = lane_sum(s01), m11 = lane_sum(s20),
+               m21 = lane_sum(s11), m22 = lane_sum(s02), m31 = lane_sum(s30),
+               m32 = lane_sum(s21), m42 = lane_sum(s12), m52 = lane_sum(s03),
+               m33 = lane_sum(s40), m43 = lane_sum(s31), m44 = lane_sum(s22),
+               m54 = lane_sum(s13), m55 = lane_sum(s04);
+  const double m30 = m11, m40 = m21, m41 = m32, m50 = m22, m51 = m42, m53 = m44;
+  const double b0 = lane_sum(t0), b1 = lane_sum(tx), b2 = lane_sum(ty), b3 = lane_sum(txx),
+               b4 = lane_sum(txy), b5 = lane_sum(tyy), zz = lane_sum(tz), w0 = m00;
   double m[6][6] = {{m00}, {m10, m11}, {m20, m21, m22}, {m30, m31, m32, m33},
                     {m40, m41, m42, m43, m44}, {m50, m51, m52, m53, m54, m55}};
   const double b[6] = {b0, b1, b2, b3, b4, b5};
@@ -180,43 +215,72 @@ void fit_jet(const double (*u)[3], const float* dist, std::size_t k, double radi
 // neighbour by (g_i . g_j)^4 (sign-free: NGL's inside-out patches must not change it).
 // Coordinates are relative to the point (well conditioned far from the origin); offsets and
 // guide weights are computed once per neighbour, since the scales share their neighbours.
-void fit_row(const double* xyz, const float* guides, std::size_t i, const std::int64_t* nb,
-             const float* dist, float* axes, float* features) {
-  constexpr std::size_t K = kScales[kScaleCount - 1];
+inline void fit_row(const double* xyz, const float* guides, std::size_t i, const std::int64_t* nb,
+                    const float* dist, float* axes, float* features) {
+  constexpr std::size_t K = Neighbourhood::K;
   const double* o = xyz + 3 * i;
   const float* gi = guides + 3 * i;
-  double u[K][3], agree4[K];
+  Neighbourhood h;
   for (std::size_t j = 0; j < K; ++j) {
-    for (int d = 0; d < 3; ++d) u[j][d] = xyz[3 * nb[j] + d] - o[d];
+    const double* p = xyz + 3 * nb[j];
+    h.x[j] = p[0] - o[0], h.y[j] = p[1] - o[1], h.z[j] = p[2] - o[2];
+    h.dist[j] = dist[j];
     const float* gj = guides + 3 * nb[j];
     const double a = std::fabs(double(gi[0]) * gj[0] + double(gi[1]) * gj[1] + double(gi[2]) * gj[2]);
-    agree4[j] = (a * a) * (a * a);
+    h.agree4[j] = (a * a) * (a * a);
   }
   const double r0 = std::max(double(dist[kScales[0] - 1]), 1e-300);
   for (std::size_t s = 0; s < kScaleCount; ++s) {
     const std::size_t k = kScales[s];
-    const double radius = std::max(double(dist[k - 1]), 1e-300);
-    Moments plain, guided;
-    weighted_moments(u, agree4, dist, k, radius, plain, guided);
+    const double radius = std::max(double(dist[k - 1]), 1e-300), inv_radius = 1.0 / radius;
+    const Moments plain = weighted_moments<false>(h, k, inv_radius);
+    const Moments guided = weighted_moments<true>(h, k, inv_radius);
     const std::size_t t = kScaleCount + s;
     fit_candidate(plain, radius, r0, plain.w0, gi, axes + 3 * s, features + kScaleFeatures * s);
     fit_candidate(guided, radius, r0, plain.w0, gi, axes + 3 * t, features + kScaleFeatures * t);
   }
   for (std::size_t j = 0; j < kJetCount; ++j) {
     const std::size_t s = kJetScale[j], t = 2 * kScaleCount + j, k = kScales[s];
-    fit_jet(u, dist, k, std::max(double(dist[k - 1]), 1e-300), r0, axes + 3 * s, gi, axes + 3 * t,
+    fit_jet(h, k, std::max(double(dist[k - 1]), 1e-300), r0, axes + 3 * s, gi, axes + 3 * t,
             features + kScaleFeatures * t);
   }
+  // The pairwise terms, each pair's once (the dot product is symmetric to the bit): candidate
+  // s's list skips s, so t lands at t - 1 after it and s at s in t's.
   for (std::size_t s = 0; s < kCandidateCount; ++s) {
-    float* f = features + kScaleFeatures * s + kOwnFeatures;
     const float* a = axes + 3 * s;
-    for (std::size_t t = 0; t < kCandidateCount; ++t) {
-      if (t == s) continue;
+    for (std::size_t t = s + 1; t < kCandidateCount; ++t) {
       const float* b = axes + 3 * t;
       const double cos = std::fabs(double(a[0]) * b[0] + double(a[1]) * b[1] + double(a[2]) * b[2]);
-      *f++ = static_cast<float>(std::log(std::max(1.0 - cos, 1e-7)));
+      const float term = static_cast<float>(std::log(std::max(1.0 - cos, 1e-7)));
+      features[kScaleFeatures * s + kOwnFeatures + t - 1] = term;
+      features[kScaleFeatures * t + kOwnFeatures + s] = term;
     }
   }
+}
+
+// fit_row compiled for the baseline and, on x86, for AVX2 (flatten: everything it calls but the
+// maths library is inlined and compiled for that set), picked once from the CPU.
+using FitRow = void (*)(const double*, const float*, std::size_t, const std::int64_t*,
+                        const float*, float*, float*);
+__attribute__((flatten)) void fit_row_baseline(const double* xyz, const float* guides,
+                                               std::size_t i, const std::int64_t* nb,
+                                               const float* dist, float* axes, float* features) {
+  fit_row(xyz, guides, i, nb, dist, axes, features);
+}
+#ifdef NGLO_RT_X86_KERNELS
+__attribute__((target("avx2"), flatten)) void fit_row_avx2(const double* xyz, const float* guides,
+                                                           std::size_t i, const std::int64_t* nb,
+                                                           const float* dist, float* axes,
+                                                           float* features) {
+  fit_row(xyz, guides, i, nb, dist, axes, features);
+}
+#endif
+
+FitRow pick_fit_row() {
+#ifdef NGLO_RT_X86_KERNELS
+  if (detail::kernel_level() >= detail::kAvx2) return fit_row_avx2;
+#endif
+  return fit_row_baseline;
 }
 
 }  // namespace
@@ -231,10 +295,11 @@ void scale_fits(const KnnIndex& index, const std::int64_t* rows, std::size_t cou
   if (guides == nullptr) throw std::invalid_argument("scale fits need guide normals");
   const double* xyz = index.centred_points();
   const std::size_t A = 3 * kCandidateCount, F = kScaleFeatures * kCandidateCount;
+  static const FitRow fit = pick_fit_row();
   if (rows == nullptr) {
     if (count != index.size()) throw std::invalid_argument("count must equal the cloud size");
     index.visit_self(k, num_threads, [&](std::size_t i, const std::int64_t* nb, const float* d) {
-      fit_row(xyz, guides, i, nb, d, axes + A * i, features + F * i);
+      fit(xyz, guides, i, nb, d, axes + A * i, features + F * i);
     });
     return;
   }
@@ -243,7 +308,7 @@ void scale_fits(const KnnIndex& index, const std::int64_t* rows, std::size_t cou
       throw std::invalid_argument("row " + std::to_string(rows[s]) + " is not a point index");
   index.visit_rows(rows, count, k, num_threads,
                    [&](std::size_t s, const std::int64_t* nb, const float* d) {
-                     fit_row(xyz, guides, static_cast<std::size_t>(rows[s]), nb, d, axes + A * s,
+                     fit(xyz, guides, static_cast<std::size_t>(rows[s]), nb, d, axes + A * s,
                              features + F * s);
                    });
 }
