@@ -379,21 +379,35 @@ struct KnnIndex::Impl {
     }
   }
 
+  // Which box set (kd_boxes.hpp) the queries at cloud points of large k collect their rows
+  // from: none (separate queries), one made for the call (a self query: one call per stage,
+  // and its 4 to 8 bytes a point are not held through NGL's peak), or the set kept with the
+  // index (listed rows: GVO calls once per chunk, and making the set is O(n) each time).
+  enum class Boxes { none, per_call, kept };
+
   // Runs queries order[0..m) (or 0..m), query_at(i, p) giving query i already centred and
-  // self_of(i) the cloud point that query i is (listed first in its row), or -2 for none
-  // (cloud_points: every query is a cloud point). Row i goes to out(i, buffer) -> (indices,
-  // distances).
+  // self_of(i) the cloud point that query i is (listed first in its row), or -2 for none.
+  // Row i goes to out(i, buffer) -> (indices, distances).
   template <class QueryAt, class SelfOf, class Out>
-  void run(std::size_t m, std::size_t k, int num_threads, const std::size_t* order,
-           bool cloud_points, QueryAt&& query_at, SelfOf&& self_of, Out&& out) const {
-    // Queries at cloud points of large k collect their rows by box (kd_boxes.hpp; made for the
-    // call, so its 4 to 8 bytes a point are not held between calls); for small k the radius
-    // from the query before is loose against the k-th distance (the steps between queries are
-    // as long) and nanoflann's shrinking bound wins (measured, 100k points).
-    std::unique_ptr<detail::KdBoxes> boxes;
-    if (cloud_points && k > kSortedResultMaxK &&
-        cloud.kdtree_get_point_count() < (std::size_t(1) << 32))
-      boxes = std::make_unique<detail::KdBoxes>(cloud.xyz, this->order(), kLeafSize);
+  void run(std::size_t m, std::size_t k, int num_threads, const std::size_t* order, Boxes use,
+           QueryAt&& query_at, SelfOf&& self_of, Out&& out) const {
+    // For small k the radius from the query before is loose against the k-th distance (the
+    // steps between queries are as long) and nanoflann's shrinking bound wins (measured, 100k
+    // points).
+    std::unique_ptr<detail::KdBoxes> own;
+    const detail::KdBoxes* boxes = nullptr;
+    if (use != Boxes::none && k > kSortedResultMaxK &&
+        cloud.kdtree_get_point_count() < (std::size_t(1) << 32)) {
+      if (use == Boxes::kept) {
+        std::call_once(boxes_once_, [this] {
+          kept_boxes_ = std::make_unique<detail::KdBoxes>(cloud.xyz, this->order(), kLeafSize);
+        });
+        boxes = kept_boxes_.get();
+      } else {
+        own = std::make_unique<detail::KdBoxes>(cloud.xyz, this->order(), kLeafSize);
+        boxes = own.get();
+      }
+    }
     detail::parallel_for(m, kQueryBlock, resolve_threads(num_threads), [&](std::size_t b,
                                                                             std::size_t e) {
       std::vector<KnnResultBase::Entry> buffer;
@@ -509,6 +523,8 @@ struct KnnIndex::Impl {
  private:
   mutable std::once_flag order_once_;
   mutable std::vector<std::size_t> order_;
+  mutable std::once_flag boxes_once_;
+  mutable std::unique_ptr<detail::KdBoxes> kept_boxes_;
 };
 
 namespace {
@@ -566,7 +582,8 @@ void KnnIndex::query(const double* queries, std::size_t m, std::size_t k, int nu
   auto at = [&](std::size_t i, double* p) {
     for (int d = 0; d < 3; ++d) p[d] = queries[3 * i + d] - c[d];
   };
-  impl_->run(m, k, num_threads, nullptr, false, at, no_self, ArraySink{k, indices, distances});
+  impl_->run(m, k, num_threads, nullptr, Impl::Boxes::none, at, no_self,
+             ArraySink{k, indices, distances});
 }
 
 void KnnIndex::query_self(std::size_t k, int num_threads, std::int64_t* indices,
@@ -579,8 +596,8 @@ void KnnIndex::query_self(std::size_t k, int num_threads, std::int64_t* indices,
     for (int d = 0; d < 3; ++d) p[d] = xyz[3 * i + d];
   };
   // Visiting queries in kd-tree order keeps neighbouring queries on the same cache lines.
-  impl_->run(size(), k, num_threads, impl_->order().data(), true, at, self_is_query,
-             ArraySink{k, indices, distances});
+  impl_->run(size(), k, num_threads, impl_->order().data(), Impl::Boxes::per_call, at,
+             self_is_query, ArraySink{k, indices, distances});
 }
 
 void KnnIndex::visit_self(std::size_t k, int num_threads, const RowVisitor& visit) const {
@@ -589,8 +606,8 @@ void KnnIndex::visit_self(std::size_t k, int num_threads, const RowVisitor& visi
   auto at = [&](std::size_t i, double* p) {
     for (int d = 0; d < 3; ++d) p[d] = xyz[3 * i + d];
   };
-  impl_->run(size(), k, num_threads, impl_->order().data(), true, at, self_is_query,
-             VisitSink{k, visit});
+  impl_->run(size(), k, num_threads, impl_->order().data(), Impl::Boxes::per_call, at,
+             self_is_query, VisitSink{k, visit});
 }
 
 void KnnIndex::visit(const double* queries, std::size_t m, std::size_t k, int num_threads,
@@ -604,7 +621,7 @@ void KnnIndex::visit(const double* queries, std::size_t m, std::size_t k, int nu
   auto at = [&](std::size_t i, double* p) {
     for (int d = 0; d < 3; ++d) p[d] = queries[3 * i + d] - c[d];
   };
-  impl_->run(m, k, num_threads, nullptr, false, at, no_self, VisitSink{k, visit});
+  impl_->run(m, k, num_threads, nullptr, Impl::Boxes::none, at, no_self, VisitSink{k, visit});
 }
 
 void KnnIndex::visit_rows(const std::int64_t* rows, std::size_t m, std::size_t k, int num_threads,
@@ -623,7 +640,7 @@ void KnnIndex::visit_rows(const std::int64_t* rows, std::size_t m, std::size_t k
     for (int d = 0; d < 3; ++d) p[d] = xyz[3 * rows[s] + d];
   };
   auto self_of = [&](std::size_t s) { return rows[s]; };
-  impl_->run(m, k, num_threads, nullptr, true, at, self_of, VisitSink{k, visit});
+  impl_->run(m, k, num_threads, nullptr, Impl::Boxes::kept, at, self_of, VisitSink{k, visit});
 }
 
 const std::size_t* KnnIndex::leaf_order() const { return impl_->order().data(); }
