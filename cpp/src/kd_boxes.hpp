@@ -1,9 +1,9 @@
 // The cells of the kd order (knn.cpp, spatial_order) with the tight bounding box of their points,
-// for collecting every point within a known radius of a query. A self query in kd order knows
-// such a radius from the query before it (knn.cpp, KnnIndex::Impl::run): then a walk that only
-// prunes by box and keeps points without branching finds the same points nanoflann's
-// best-first search would accept, for less (nanoflann's leaf test is a branch that goes either
-// way near the ball's surface).
+// for collecting every point within a known radius of a query. A query at a cloud point in kd
+// order knows such a radius from the query before it (knn.cpp, KnnIndex::Impl::run): then a
+// walk that only prunes by box and keeps points without branching finds the same points
+// nanoflann's best-first search would accept, for less (nanoflann's leaf test is a branch that
+// goes either way near the ball's surface).
 #pragma once
 
 #include <algorithm>

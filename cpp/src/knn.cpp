@@ -237,11 +237,11 @@ class SortedKnnResult : public KnnResultBase {
   void write(std::int64_t* indices, float* distances) { write_row(indices, distances); }
 };
 
-// Self queries of large k first look for their k nearest within r + kGuessStep x |p - prev| (r:
-// the k-th distance of the query before, prev): the k-th distance changes less than the step
-// between queries, and the bound that is sure to hold them, r + |p - prev|, takes in about twice
-// as many points (at k = 512 on a noisy 100k-point cloud); when fewer than k lie within the
-// guess, the sure bound follows.
+// Queries of large k at cloud points first look for their k nearest within
+// r + kGuessStep x |p - prev| (r: the k-th distance of the query before, prev): the k-th
+// distance changes less than the step between queries, and the bound that is sure to hold them,
+// r + |p - prev|, takes in about twice as many points (at k = 512 on a noisy 100k-point cloud);
+// when fewer than k lie within the guess, the sure bound follows.
 constexpr double kGuessStep = 0.25;
 // A box collection that finds more than this many times k points cuts them back to k (many
 // coincident points): the rows of a noisy cloud hold 1.2 k within the guess and 2.1 k within the
