@@ -9,7 +9,6 @@
 
 #include "nglo_rt/scales.hpp"
 #include "ort_runtime.hpp"
-#include "parallel.hpp"
 #include "stopwatch.hpp"
 #include "thread_pool.hpp"
 
@@ -35,9 +34,10 @@ GvoRefiner::GvoRefiner(const GvoOptions& options, int num_threads) : impl_(new I
   if (!std::ifstream(model).good())
     throw std::invalid_argument("no readable GVO model at '" + model + "'");
   const OrtApi& api = detail::ort_api(options.onnxruntime_library);
-  // onnxruntime runs each call on its caller's thread (no pool of its own): score() hands the
-  // slices to the core's threads.
-  s.net = std::make_unique<detail::OrtModel>(api, model, 1,
+  // onnxruntime gets no more threads than the machine has: more only cost memory, and a pool it
+  // can only partly create makes it wait forever.
+  const int ort_threads = std::min(s.threads, hardware_threads());
+  s.net = std::make_unique<detail::OrtModel>(api, model, ort_threads,
                                              std::vector<std::string>{"features"},
                                              std::vector<std::string>{"angles", "weights"});
   if (s.net->output_dim(0, 1) != std::int64_t(kCandidateCount))
@@ -50,16 +50,11 @@ GvoRefiner::~GvoRefiner() = default;
 const GvoOptions& GvoRefiner::options() const { return impl_->options; }
 std::size_t GvoRefiner::min_points() const { return kScales[kScaleCount - 1]; }
 
-// Slices of kScoreSlice points go to the threads, one onnxruntime call (on one thread) each:
-// onnxruntime keeps every layer's output of a call (~20 KB a point), and splitting each layer
-// across threads made every one of its operators wait for the slowest thread.
 void GvoRefiner::score(const float* features, std::size_t count, float* angles, float* weights) const {
-  const std::int64_t S = kCandidateCount, F = kScaleFeatures;
-  detail::parallel_for(count, kScoreSlice, impl_->threads, [&](std::size_t b, std::size_t e) {
-    const auto c = static_cast<std::int64_t>(e - b);
-    impl_->net->run({{const_cast<float*>(features) + b * S * F, {c, S, F}}},
-                    {{angles + b * S, {c, S}}, {weights + b * S, {c, S}}});
-  });
+  const auto c = static_cast<std::int64_t>(count);
+  const auto S = static_cast<std::int64_t>(kCandidateCount);
+  impl_->net->run({{const_cast<float*>(features), {c, S, std::int64_t(kScaleFeatures)}}},
+                  {{angles, {c, S}}, {weights, {c, S}}});
 }
 
 void GvoRefiner::refine(const KnnIndex& index, const float* coarse, float* normals,
@@ -87,7 +82,12 @@ void GvoRefiner::refine(const KnnIndex& index, const float* coarse, float* norma
     detail::Stopwatch clock;
     scale_fits(index, rows.data(), c, coarse, s.threads, axes.data(), features.data());
     const double fits = clock.lap();
-    score(features.data(), c, angles.data(), weights.data());
+    // The network runs on slices: onnxruntime keeps every layer's output of a call, so one call
+    // per chunk would hold ~20 KB per point (12 candidates x 96 + 64 floats, several times).
+    for (std::size_t b = 0; b < c; b += kScoreSlice) {
+      const std::size_t m = std::min(kScoreSlice, c - b);
+      score(features.data() + b * S * kScaleFeatures, m, angles.data() + b * S, weights.data() + b * S);
+    }
     blend_axes(axes.data(), weights.data(), c, S, sides.data(), out.data());
     for (std::size_t j = 0; j < c; ++j) {
       std::copy(out.data() + 3 * j, out.data() + 3 * j + 3, normals + 3 * rows[j]);
