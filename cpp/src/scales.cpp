@@ -19,13 +19,15 @@ namespace {
 // gives the same bits. Every scale holds a multiple of kLanes neighbours.
 constexpr std::size_t kLanes = 4;
 typedef double Lanes __attribute__((vector_size(kLanes * sizeof(double))));
-static_assert(kScales[0] % kLanes == 0, "scales must fill whole lane groups");
-
-inline Lanes lanes_at(const double* p) {
-  Lanes v;
-  std::memcpy(&v, p, sizeof v);
-  return v;
+constexpr bool whole_lane_groups() {
+  for (std::size_t s = 0; s < kScaleCount; ++s)
+    if (kScales[s] % kLanes != 0) return false;
+  return true;
 }
+static_assert(whole_lane_groups(), "every scale must fill whole lane groups");
+
+// (Lanes go by reference: by value they would change the ABI between the kernel sets.)
+inline void load(Lanes& v, const double* p) { std::memcpy(&v, p, sizeof v); }
 inline double lane_sum(const Lanes& v) { return (v[0] + v[1]) + (v[2] + v[3]); }
 
 // One point's neighbourhood, structure of arrays (self first, ascending distance): offsets from
@@ -40,11 +42,13 @@ struct Moments {
   double w0 = 0, s1[3] = {0, 0, 0}, s2[3][3] = {{0, 0, 0}, {0, 0, 0}, {0, 0, 0}};
 };
 
-// The rim weights (1 - (d / radius)^2)^2 of neighbours [j, j + kLanes).
-inline Lanes rim_weights(const Neighbourhood& nb, std::size_t j, double inv_radius) {
-  const Lanes q = lanes_at(nb.dist + j) * inv_radius;
+// w = the rim weights (1 - (d / radius)^2)^2 of neighbours [j, j + kLanes).
+inline void rim_weights(const Neighbourhood& nb, std::size_t j, double inv_radius, Lanes& w) {
+  Lanes q;
+  load(q, nb.dist + j);
+  q *= inv_radius;
   const Lanes c = 1.0 - q * q;
-  return c * c;
+  w = c * c;
 }
 
 // The moments of the k nearest offsets under the rim weights, times agree4 when guided.
@@ -52,9 +56,14 @@ template <bool Guided>
 inline Moments weighted_moments(const Neighbourhood& nb, std::size_t k, double inv_radius) {
   Lanes sw{}, sx{}, sy{}, sz{}, sxx{}, sxy{}, sxz{}, syy{}, syz{}, szz{};
   for (std::size_t j = 0; j < k; j += kLanes) {
-    Lanes w = rim_weights(nb, j, inv_radius);
-    if (Guided) w *= lanes_at(nb.agree4 + j);
-    const Lanes x = lanes_at(nb.x + j), y = lanes_at(nb.y + j), z = lanes_at(nb.z + j);
+    Lanes w, x, y, z;
+    rim_weights(nb, j, inv_radius, w);
+    if (Guided) {
+      Lanes a;
+      load(a, nb.agree4 + j);
+      w *= a;
+    }
+    load(x, nb.x + j), load(y, nb.y + j), load(z, nb.z + j);
     const Lanes wx = w * x, wy = w * y, wz = w * z;
     sw += w, sx += wx, sy += wy, sz += wz;
     sxx += wx * x, sxy += wx * y, sxz += wx * z, syy += wy * y, syz += wy * z, szz += wz * z;
@@ -141,24 +150,27 @@ void fit_jet(const Neighbourhood& nb, std::size_t k, double radius, double r0, c
   alignas(32) double X[K], Y[K], Z[K], W[K];
   const double inv_radius = 1.0 / radius;
   for (std::size_t j = 0; j < k; j += kLanes) {
-    const Lanes ux = lanes_at(nb.x + j), uy = lanes_at(nb.y + j), uz = lanes_at(nb.z + j);
+    Lanes ux, uy, uz, w;
+    load(ux, nb.x + j), load(uy, nb.y + j), load(uz, nb.z + j);
     const Lanes x = (ux * t1[0] + uy * t1[1] + uz * t1[2]) * inv_radius;
     const Lanes y = (ux * t2[0] + uy * t2[1] + uz * t2[2]) * inv_radius;
     const Lanes z = (ux * n[0] + uy * n[1] + uz * n[2]) * inv_radius;
-    const Lanes w = rim_weights(nb, j, inv_radius);
+    rim_weights(nb, j, inv_radius, w);
     std::memcpy(X + j, &x, sizeof x), std::memcpy(Y + j, &y, sizeof y);
     std::memcpy(Z + j, &z, sizeof z), std::memcpy(W + j, &w, sizeof w);
   }
   Lanes s00{}, s10{}, s01{}, s20{}, s11{}, s02{}, s30{}, s21{}, s12{}, s03{};
   for (std::size_t j = 0; j < k; j += kLanes) {
-    const Lanes x = lanes_at(X + j), y = lanes_at(Y + j), w = lanes_at(W + j);
+    Lanes x, y, w;
+    load(x, X + j), load(y, Y + j), load(w, W + j);
     const Lanes wx = w * x, wy = w * y, wxx = wx * x, wxy = wx * y, wyy = wy * y;
     s00 += w, s10 += wx, s01 += wy, s20 += wxx, s11 += wxy, s02 += wyy;
     s30 += wxx * x, s21 += wxx * y, s12 += wxy * y, s03 += wyy * y;
   }
   Lanes s40{}, s31{}, s22{}, s13{}, s04{}, t0{}, tx{}, ty{}, txx{}, txy{}, tyy{}, tz{};
   for (std::size_t j = 0; j < k; j += kLanes) {
-    const Lanes x = lanes_at(X + j), y = lanes_at(Y + j), z = lanes_at(Z + j), w = lanes_at(W + j);
+    Lanes x, y, z, w;
+    load(x, X + j), load(y, Y + j), load(z, Z + j), load(w, W + j);
     const Lanes wxx = w * x * x, wxy = w * x * y, wyy = w * y * y, wz = w * z;
     s40 += wxx * x * x, s31 += wxx * x * y, s22 += wxx * y * y, s13 += wxy * y * y;
     s04 += wyy * y * y;
