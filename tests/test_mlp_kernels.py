@@ -5,14 +5,12 @@ runs in a child process."""
 
 from __future__ import annotations
 
-import os
 import platform
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from kernel_sets import run_capped
 
 from nglo_rt import _core
 
@@ -46,14 +44,7 @@ np.savez(sys.argv[1], **out)
 
 
 def _run(tmp_path: Path, kernels: str | None) -> dict:
-    env = dict(os.environ)
-    env.pop("NGLO_RT_KERNELS", None)
-    if kernels is not None:
-        env["NGLO_RT_KERNELS"] = kernels
-    path = tmp_path / f"{kernels}.npz"
-    subprocess.run([sys.executable, "-c", CHILD, str(path)], env=env, check=True)
-    with np.load(path) as z:
-        return {k: z[k] for k in z.files}
+    return run_capped(CHILD, tmp_path / f"{kernels}.npz", kernels)
 
 
 def _cpu_flags() -> set[str]:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from kernel_sets import run_capped
 
 from nglo_rt import _core
 
@@ -239,20 +240,7 @@ def test_fit_kernel_sets_give_the_same_bits(tmp_path):
     # (NGLO_RT_KERNELS caps the pick), so each runs in a child. Without fused multiply-adds the
     # lane sums are the same operations in the same order on every set. (On a CPU without AVX2
     # both children run the baseline: the test then shows only determinism.)
-    import os
-    import subprocess
-    import sys
-
-    got = []
-    for cap in ("baseline", None):
-        env = dict(os.environ)
-        env.pop("NGLO_RT_KERNELS", None)
-        if cap is not None:
-            env["NGLO_RT_KERNELS"] = cap
-        path = tmp_path / f"{cap}.npz"
-        subprocess.run([sys.executable, "-c", FIT_CHILD, str(path)], env=env, check=True)
-        with np.load(path) as z:
-            got.append((z["axes"], z["features"]))
-    (a0, f0), (a1, f1) = got
-    assert np.array_equal(a0.view(np.uint32), a1.view(np.uint32))
-    assert np.array_equal(f0.view(np.uint32), f1.view(np.uint32))
+    base = run_capped(FIT_CHILD, tmp_path / "baseline.npz", "baseline")
+    best = run_capped(FIT_CHILD, tmp_path / "best.npz", None)
+    for key in ("axes", "features"):
+        assert np.array_equal(base[key].view(np.uint32), best[key].view(np.uint32)), key
