@@ -176,6 +176,29 @@ def test_all_points_equal_listed_rows_and_threads_do_not_matter():
     np.testing.assert_array_equal(f2, f_all)
 
 
+def test_listed_rows_in_scan_order_equal_all_points_beside_coincident_points():
+    # Rows listed in a spatial order of their own (a raster) collect their 512 neighbours by box
+    # from the box set kept with the index, or search the tree after a jump; every point's own
+    # row comes from a self query in kd order. Both must be the same rows, so the same fits,
+    # also beside a spot that a third of the points share (ties at the k-th distance).
+    rng = np.random.default_rng(12)
+    u, v = np.meshgrid(np.linspace(0, 1, 60), np.linspace(0, 1, 50))
+    grid = np.c_[u.ravel(), v.ravel(), 0.02 * np.sin(6 * u.ravel())]
+    grid += rng.normal(scale=0.002, size=grid.shape)
+    pts = np.concatenate([grid, np.tile(grid[1234], (1500, 1))])
+    index = _core.KnnIndex(pts)
+    guides = _guides(pts)
+    a_all, f_all = _core.scale_fits(index, None, guides, 2)
+    rows = np.arange(len(pts))
+    a_rows, f_rows = _core.scale_fits(index, rows, guides, 2)
+    np.testing.assert_array_equal(a_rows, a_all)
+    np.testing.assert_array_equal(f_rows, f_all)
+    back = rows[::-1].copy()  # and again, now that the index keeps its boxes
+    a_back, f_back = _core.scale_fits(index, back, guides, 1)
+    np.testing.assert_array_equal(a_back, a_all[back])
+    np.testing.assert_array_equal(f_back, f_all[back])
+
+
 def test_exact_plane_and_duplicates_give_finite_features():
     rng = np.random.default_rng(4)
     plane = np.c_[rng.uniform(size=(1000, 2)), np.zeros(1000)]
