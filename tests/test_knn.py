@@ -103,6 +103,24 @@ def test_large_k_on_coincident_points():
     np.testing.assert_array_equal(dist, 0.0)
 
 
+@pytest.mark.parametrize("crowd", [3, 20, 200])
+def test_large_k_rows_with_crowded_distances(crowd):
+    # Rows of large k are ordered by a counting sort on steps of squared distance, then by
+    # insertion within a step (or by the radix sort where a step is crowded): clusters of
+    # `crowd` points a hair apart put many near-equal and equal distances into one step.
+    rng = np.random.default_rng(7)
+    centres = rng.random((3000 // crowd, 3))
+    pts = np.repeat(centres, crowd, axis=0) + rng.normal(scale=1e-9, size=(len(centres) * crowd, 3))
+    pts[::2] = np.repeat(centres, crowd, axis=0)[::2]  # half of them exactly on the centres
+    pts = pts[rng.permutation(len(pts))]
+    dist, idx = nglo_rt.knn(pts, 256)
+    d2 = ((pts[:, None, :] - pts[None, :, :]) ** 2).sum(-1)
+    key = np.broadcast_to(np.arange(len(pts)), d2.shape).copy()
+    np.fill_diagonal(key, -1)
+    order = np.lexsort((key, d2), axis=-1)[:, :256]
+    np.testing.assert_array_equal(idx, order)
+
+
 @pytest.mark.parametrize("k", [16, 60, 512])
 def test_ties_beside_many_coincident_points_are_ordered_by_index(k):
     # A third of the cloud on one spot: rows near it hold a thousand points tied at one

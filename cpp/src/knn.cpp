@@ -180,6 +180,59 @@ void sort_entries(std::vector<KnnResultBase::Entry>& v) {
   }
 }
 
+// The k first by (squared distance, key) of entries that all lie closer than sqrt(reach2), in
+// that order (sort_entries' first k), for the rows a box collection gathers: a counting sort on
+// at least 2n equal steps of squared distance (on a surface a ball's squared distances spread
+// evenly, so few steps hold more than one entry), leaving out the steps beyond the k-th's, then
+// an insertion pass that orders entries sharing a step. Cheaper than the radix sort's passes
+// over all entries, which it falls back on where many entries share a step (coincident points).
+constexpr std::uint32_t kMostPerStep = 32;
+void first_k_within(std::vector<KnnResultBase::Entry>& v, std::size_t k, double reach2) {
+  const std::size_t n = v.size();
+  if (n < 128 || !(reach2 > 0) || !std::isfinite(reach2)) {
+    sort_entries(v);
+    v.resize(std::min(n, k));
+    return;
+  }
+  std::size_t steps = 64;
+  while (steps < 2 * n && steps < 8192) steps *= 2;
+  const double per = double(steps) / reach2;
+  thread_local std::vector<std::uint16_t> step_of;
+  thread_local std::vector<std::uint32_t> count;
+  thread_local std::vector<KnnResultBase::Entry> spare;
+  step_of.resize(n);
+  count.assign(steps + 1, 0);
+  for (std::size_t i = 0; i < n; ++i) {
+    const double x = v[i].d2 * per;  // below steps but for rounding: the last step takes that
+    const auto st = static_cast<std::uint16_t>(x < double(steps - 1) ? x : double(steps - 1));
+    step_of[i] = st;
+    ++count[st + 1];
+  }
+  std::size_t last = 0;  // the step of the k-th entry: steps after it are left out
+  std::uint32_t most = 0;  // the most entries a kept step holds
+  for (std::size_t b = 0; b < steps; ++b) {
+    if (count[b] < k) last = b, most = std::max(most, count[b + 1]);
+    count[b + 1] += count[b];
+  }
+  if (most > kMostPerStep) {  // coincident points: the insertion pass would be quadratic
+    sort_entries(v);
+    v.resize(k);
+    return;
+  }
+  const std::size_t kept = count[last + 1];
+  spare.resize(kept);
+  for (std::size_t i = 0; i < n; ++i)
+    if (step_of[i] <= last) spare[count[step_of[i]]++] = v[i];
+  v.swap(spare);
+  for (std::size_t i = 1; i < kept; ++i) {
+    const KnnResultBase::Entry e = v[i];
+    std::size_t j = i;
+    for (; j > 0 && e < v[j - 1]; --j) v[j] = v[j - 1];
+    v[j] = e;
+  }
+  v.resize(k);
+}
+
 // For large k: an unsorted buffer of up to 2k entries, cut back to the best k with nth_element
 // when full. O(1) amortised per candidate (a heap costs O(log k) each).
 class OrderedKnnResult : public KnnResultBase {
@@ -487,16 +540,18 @@ struct KnnIndex::Impl {
       }
     };
     Sink sink{buffer, self, k, kCollectLimit * k};  // k > 48: a cut leaves room for a leaf
+    double reach2 = guess2;  // every kept point lies closer than this
     boxes.collect(p, guess2, sink);
     if (sink.size < k && guess2 < bound2) {
       sink.size = 0;
+      reach2 = bound2;
       boxes.collect(p, bound2, sink);
     }
     buffer.resize(sink.size);
     if (buffer.size() < k)  // a bound too tight (only rounding could make one): search in full
       return search<OrderedKnnResult>(buffer, k, self, std::numeric_limits<double>::infinity(), p,
                                       indices, distances);
-    sort_entries(buffer);
+    first_k_within(buffer, k, reach2);
     const double last = buffer[k - 1].d2;
     for (std::size_t j = 0; j < k; ++j) {
       indices[j] = buffer[j].key < 0 ? self : buffer[j].key;
