@@ -70,6 +70,7 @@ add_library(nglo_rt SHARED
   src/tiles.cpp
   src/tiled.cpp
   src/gvo.cpp
+  src/ngl_gvo.cpp
   src/ort_runtime.cpp
 )
 add_library(nglo_rt::nglo_rt ALIAS nglo_rt)

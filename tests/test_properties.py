@@ -136,6 +136,21 @@ def test_ngl_normals_are_bit_identical_at_1_2_3_threads(seed, shape):
         np.testing.assert_array_equal(r, runs[0])
 
 
+def test_refined_normals_of_large_clouds_are_bit_identical_at_1_2_3_threads():
+    # From 60k points on, GVO starts on a thread of its own beside NGL's Adam steps (with 2 or
+    # more threads) and its blends are turned to NGL's side afterwards; 1 thread runs the stages
+    # in turn. Both must give the same bits, and so must the thread beside and the fit's thread
+    # sharing the chunks in whatever order they take them.
+    rng = np.random.default_rng(11)
+    points, _ = torus(70_000, rng)
+    points = points + rng.normal(scale=0.004, size=points.shape)
+    runs = [nglo_rt.estimate(points, seed=2, num_threads=t, return_confidence=True)
+            for t in (1, 2, 3)]
+    for normals, confidence in runs[1:]:
+        np.testing.assert_array_equal(normals, runs[0][0])
+        np.testing.assert_array_equal(confidence, runs[0][1])
+
+
 def test_refined_normals_are_bit_identical_at_1_2_3_threads():
     points, _ = _shape("box")
     runs = [nglo_rt.estimate(points, refine=True, seed=5, num_threads=t, return_confidence=True)

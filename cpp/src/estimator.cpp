@@ -9,6 +9,7 @@
 #include <vector>
 
 #include "ngl_fit.hpp"
+#include "ngl_gvo.hpp"
 #include "nglo_rt/knn.hpp"
 #include "normalise.hpp"
 #include "orient.hpp"
@@ -127,18 +128,18 @@ EstimateInfo Estimator::estimate(const double* points, std::size_t n, const Esti
   info.largest_tile = n;
   info.seconds.index = clock.lap();
   std::vector<float> coarse(s.gvo ? 3 * n : 0);
-  float* field = s.gvo ? coarse.data() : normals;
-  info.ngl = detail::ngl_fit(index, ngl, s.threads, field);
+  if (s.gvo) {
+    double gvo[2] = {0, 0};
+    info.ngl = detail::ngl_then_gvo(index, ngl, s.threads, *s.gvo, coarse.data(), normals,
+                                    confidence, gvo);
+    info.seconds.gvo_fits = gvo[0];
+    info.seconds.gvo_network = gvo[1];
+  } else {
+    info.ngl = detail::ngl_fit(index, ngl, s.threads, normals);
+  }
   info.closed = info.ngl.parity_checked && info.ngl.parity_decided >= detail::kClosedDecided;
   info.parity_checked = info.ngl.parity_checked;
   info.rays_decided = info.ngl.parity_decided;
-  clock.lap();
-  if (s.gvo) {
-    double gvo[2] = {0, 0};
-    s.gvo->refine(index, coarse.data(), normals, confidence, gvo);
-    info.seconds.gvo_fits = gvo[0];
-    info.seconds.gvo_network = gvo[1];
-  }
   detail::check_interrupt();
   clock.lap();
   detail::apply_side_rule(points, n, index, s.threads, o, normals, info,

@@ -276,7 +276,8 @@ NglReport ngl_normals(const double* points, std::size_t n, const NglOptions& o, 
 
 namespace detail {
 
-NglReport ngl_fit(const KnnIndex& index, const NglOptions& o, int threads, float* normals) {
+NglReport ngl_fit(const KnnIndex& index, const NglOptions& o, int threads, float* normals,
+                  const AxesReady* on_axes) {
   if (normals == nullptr) throw std::invalid_argument("normals is a null pointer");
   const std::size_t n = index.size();
   check(o, n);
@@ -287,6 +288,7 @@ NglReport ngl_fit(const KnnIndex& index, const NglOptions& o, int threads, float
   NglReport report;
   Stopwatch clock;
   sigma_and_axes(index, o, threads, sigma, axis, rows);
+  if (on_axes != nullptr && *on_axes) threads = std::max(1, (*on_axes)(axis));
   report.seconds.neighbours = clock.lap();
   QueryPool pool = make_pool(index, sigma, scale, o, threads);
   report.seconds.queries = clock.lap();

@@ -325,6 +325,21 @@ void scale_fits(const KnnIndex& index, const std::int64_t* rows, std::size_t cou
                    });
 }
 
+namespace {
+// The sign test of blend_axes and turn_to_sides: both decide a side with this same sum.
+double side_dot(const float* v, const float* side) {
+  return double(v[0]) * side[0] + double(v[1]) * side[1] + double(v[2]) * side[2];
+}
+}  // namespace
+
+void turn_to_sides(float* normals, const float* sides, std::size_t count) {
+  if (count != 0 && (normals == nullptr || sides == nullptr))
+    throw std::invalid_argument("null pointer passed to turn_to_sides");
+  for (std::size_t p = 0; p < count; ++p)
+    if (side_dot(normals + 3 * p, sides + 3 * p) < 0)
+      for (int d = 0; d < 3; ++d) normals[3 * p + d] = -normals[3 * p + d];
+}
+
 void blend_axes(const float* axes, const float* weights, std::size_t count, std::size_t S,
                 const float* sides, float* out) {
   if (axes == nullptr || weights == nullptr || out == nullptr)
@@ -357,10 +372,13 @@ void blend_axes(const float* axes, const float* weights, std::size_t count, std:
       if (!(l > 0)) break;
       for (int d = 0; d < 3; ++d) v[d] = u[d] / l;
     }
+    // The side is taken from the float result, so that turning a blend made on one side to
+    // another later (estimator.cpp: GVO beside NGL's fit) gives these bits.
+    float f[3];
+    for (int d = 0; d < 3; ++d) f[d] = static_cast<float>(v[d]);
     const float* side = sides ? sides + 3 * p : a;
-    const double dot = v[0] * side[0] + v[1] * side[1] + v[2] * side[2];
-    const double sg = dot < 0 ? -1.0 : 1.0;
-    for (int d = 0; d < 3; ++d) out[3 * p + d] = static_cast<float>(sg * v[d]);
+    const float sg = side_dot(f, side) < 0 ? -1.0f : 1.0f;
+    for (int d = 0; d < 3; ++d) out[3 * p + d] = sg * f[d];
   }
 }
 

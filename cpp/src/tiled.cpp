@@ -10,6 +10,7 @@
 
 #include "estimator_impl.hpp"
 #include "ngl_fit.hpp"
+#include "ngl_gvo.hpp"
 #include "nglo_rt/knn.hpp"
 #include "nglo_rt/tiled.hpp"
 #include "normalise.hpp"
@@ -216,9 +217,9 @@ TileReport Estimator::Impl::estimate_tile(const TileJob& job, std::vector<double
   ngl.ray_parity = false;
   if (gvo) {
     std::vector<float> field(3 * m);
-    report.ngl = detail::ngl_fit(index, ngl, threads, field.data()).seconds;
     double g[2] = {0, 0};
-    gvo->refine(index, field.data(), normals, confidence, g);
+    report.ngl = detail::ngl_then_gvo(index, ngl, threads, *gvo, field.data(), normals,
+                                      confidence, g).seconds;
     report.gvo_fits = g[0];
     report.gvo_network = g[1];
   } else {

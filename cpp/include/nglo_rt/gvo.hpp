@@ -12,6 +12,10 @@
 
 namespace nglo {
 
+namespace detail {
+class GvoChunks;
+}  // namespace detail
+
 struct NGLO_API GvoOptions {
   std::string model_dir;            // holds gvo.onnx
   std::string onnxruntime_library;  // path of libonnxruntime.so; "" = the loader's search path
@@ -45,6 +49,7 @@ class NGLO_API GvoRefiner {
   void score(const float* features, std::size_t count, float* angles, float* weights) const;
 
  private:
+  friend class detail::GvoChunks;  // refine() in parts, shared between threads
   struct Impl;
   std::unique_ptr<Impl> impl_;
 };

@@ -48,9 +48,15 @@ NGLO_API void scale_fits(const KnnIndex& index, const std::int64_t* rows, std::s
 
 // One normal per point from weighted candidate axes (count x S x 3 unit; weights count x S,
 // >= 0): the dominant axis of sum_s w_s a_s a_s^T (sign-free, so the axes' signs do not matter),
-// by three power steps from the sign-aligned weighted mean; then turned to the side of `sides`
-// (count x 3; nullptr: the side of candidate 0). out: count x 3 unit.
+// by three power steps from the sign-aligned weighted mean, rounded to float; then turned to the
+// side of `sides` (count x 3; nullptr: the side of candidate 0) by the test turn_to_sides makes,
+// so that blending on the side of s and then turning to that of -s or s gives the same bits as
+// blending on the latter. out: count x 3 unit.
 NGLO_API void blend_axes(const float* axes, const float* weights, std::size_t count, std::size_t S,
                          const float* sides, float* out);
+
+// Negates, in place, each of `count` vectors (count x 3) whose dot product (in float64) with its
+// row of `sides` is negative.
+NGLO_API void turn_to_sides(float* normals, const float* sides, std::size_t count);
 
 }  // namespace nglo
