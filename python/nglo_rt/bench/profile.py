@@ -43,4 +43,8 @@ def profile_table(*, sizes: list[int], threads: int, repeats: int) -> str:
     for key, label in STAGES + [("total", "total (C++)"), ("wall", "wall time of estimate()")]:
         cells = " | ".join(f"{c[key]:.3f}" for c in columns)
         lines.append(f"| {label} | {cells} |")
+    if any(sum(c[key] for key, _ in STAGES) > 1.02 * c["total"] for c in columns):
+        lines += ["", "Where the stages add up to more than the total, GVO ran on a thread of its "
+                  "own beside NGL's fit (docs/design.md, \"Threads\"): its two rows are then "
+                  "thread-seconds that overlap NGL's."]
     return "\n".join(lines)
