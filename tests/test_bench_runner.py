@@ -230,3 +230,20 @@ def test_report_on_a_synthetic_result():
     curve = report.pgp_curves(res)["fast"]
     np.testing.assert_allclose(curve, 0.25)  # two clouds at 50 %, two unfinished at 0 %
     assert "2/4" in report.markdown_report(res, ratio_refs=("family:F",))
+
+
+def test_profile_table_rows_and_totals():
+    # One row per stage, the total and the call's wall time, in seconds. On a small cloud the
+    # stages run in turn, so they fit within the total and no overlap line is printed.
+    from nglo_rt.bench import profile
+
+    table = profile.profile_table(sizes=[700], threads=2, repeats=0)
+    rows = {line.split(" | ")[0].strip("| "): float(line.split(" | ")[1].strip(" |"))
+            for line in table.splitlines() if line.startswith("| ") and not line.startswith("| stage")}
+    assert set(rows) == {label for _, label in profile.STAGES} | {"total (C++)",
+                                                                  "wall time of estimate()"}
+    assert all(v >= 0 for v in rows.values())
+    stages = sum(rows[label] for _, label in profile.STAGES)
+    assert stages <= rows["total (C++)"] * 1.02 + 1e-3
+    assert rows["total (C++)"] <= rows["wall time of estimate()"] + 1e-3
+    assert "beside NGL's fit" not in table
