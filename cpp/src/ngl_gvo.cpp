@@ -61,8 +61,9 @@ NglReport ngl_then_gvo(const KnnIndex& index, const NglOptions& ngl, int threads
     gvo.refine(index, coarse, normals, confidence, gvo_seconds);
     return report;
   }
-  chunks->work(beside.joinable() ? threads - 1 : threads);
-  beside.join();
+  const bool started = beside.joinable();
+  chunks->work(started ? threads - 1 : threads);
+  if (started) beside.join();
   if (beside_error) std::rethrow_exception(beside_error);
   turn_to_sides(normals, coarse, n);
   gvo_seconds[0] += chunks->fits_seconds();
