@@ -144,22 +144,27 @@ def test_refine_flag_both_ways(tmp_path, fake):
 
 # ------------------------------------------------------------------------------- round trips
 
-def test_binary_ply_keeps_attributes_and_drops_faces(tmp_path, fake, capsys):
+def test_binary_ply_keeps_attributes_and_faces(tmp_path, fake, capsys):
     cols = sphere_columns()
     cols.update(nx=np.zeros(N, np.float32), ny=np.zeros(N, np.float32), nz=np.ones(N, np.float32))
     write_ply(tmp_path / "in.ply", cols, faces=FACES)
     assert run(tmp_path / "in.ply", "-o", tmp_path / "out.ply", "--threads", 3, "--seed", 7) == 0
     assert fake.made == [{"num_threads": 3, "seed": 7, "refine": True}]  # refined by default
     err = capsys.readouterr().err
-    assert "dropped PLY element 'face' (3 items)" in err
+    assert "dropped" not in err
     assert "normals (nx ny nz) are replaced" in err
 
     header = ply_header(tmp_path / "out.ply")
     assert header[1] == "format binary_little_endian 1.0"
     props = [line.split()[1:] for line in header if line.startswith("property")]
-    assert props == [["double", "x"], ["double", "y"], ["double", "z"], ["float", "nx"],
-                     ["float", "ny"], ["float", "nz"], ["ushort", "intensity"], ["uchar", "red"]]
-    assert not any(line.startswith("element face") for line in header)
+    assert props[:-1] == [["double", "x"], ["double", "y"], ["double", "z"], ["float", "nx"],
+                          ["float", "ny"], ["float", "nz"], ["ushort", "intensity"],
+                          ["uchar", "red"]]
+    assert header[-3:] == ["element face 3", "property list uchar int vertex_indices", ""]
+    raw = (tmp_path / "out.ply").read_bytes()
+    faces = np.frombuffer(raw[len(raw) - 3 * 13:], [("n", "u1"), ("v", "<i4", (3,))])
+    assert (faces["n"] == 3).all()
+    np.testing.assert_array_equal(faces["v"], FACES)  # after the vertices, as in the input
     out = fileio.read_cloud(tmp_path / "out.ply")
     np.testing.assert_array_equal(out.points, sphere())
     np.testing.assert_array_equal(out.attributes["intensity"], cols["intensity"])
@@ -212,7 +217,7 @@ def test_big_endian_ply_with_faces_first(tmp_path, fake, capsys):
     cols = sphere_columns()
     write_ply(tmp_path / "in.ply", cols, fmt="binary_big_endian", faces=FACES, faces_first=True)
     assert run(tmp_path / "in.ply", "-o", tmp_path / "out.npy", "--refine", "--confidence") == 0
-    assert "dropped PLY element 'face'" in capsys.readouterr().err
+    assert "PLY element 'face' (3 items) is not kept in .npy output" in capsys.readouterr().err
     a = np.load(tmp_path / "out.npy")
     assert a.shape == (N, 9) and a.dtype == np.float64  # x y z nx ny nz confidence intensity red
     np.testing.assert_array_equal(a[:, :3], sphere())

@@ -226,8 +226,9 @@ def test_binary_ply_streamed_equals_whole(tmp_path, monkeypatch, capsys, endian,
     streamed, whole = run_both(src, tmp_path, monkeypatch, "--confidence", "--sensor-dims",
                                "sx,sy,sz")
     assert streamed == whole
-    err = capsys.readouterr().err
-    assert err.count("dropped PLY element 'face'") == 2  # the same notes both ways
+    assert "dropped" not in capsys.readouterr().err  # the face is kept both ways
+    assert (tmp_path / "stream.ply").read_bytes().endswith(
+        np.array([3], "u1").tobytes() + np.array([0, 1, 2], "<i4").tobytes())
     out = fileio.read_cloud(tmp_path / "stream.ply")
     ref = fileio.read_cloud(src)
     np.testing.assert_array_equal(out.points, ref.points)

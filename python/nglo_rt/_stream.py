@@ -24,6 +24,7 @@ import numpy as np
 
 from . import fileio
 from ._spill import Spill
+from ._ply_elements import stamp_of
 from .fileio import CloudFileError, PointCloud, _fail, _first_line
 
 CHUNK = 1_000_000  # points a chunk (a multiple of LAZ's 50,000-point chunks)
@@ -58,11 +59,10 @@ def open_streamed(path: str | os.PathLike, output: str | os.PathLike, new_names:
                   sensor_dims: tuple[str, str, str] | None, *, ascii: bool = False,
                   spill: Spill | None = None) -> Streamed | None:
     """The input read for streaming, or ``None`` where the whole-cloud path applies: another
-    output format, ASCII input or output, a PLY whose vertices follow an element with lists, a
-    Fortran-ordered or long double NPY, a LAS input whose existing ``nx ny nz`` (or
-    ``confidence``) is not a plain float extra dimension, or whose extra dimension is named x, y
-    or z. ``new_names``: the attributes the output adds (they replace the input's of those
-    names). ``spill``: where a cloud of more than ``spill.above`` points keeps its coordinates
+    output format, ASCII input or output, a Fortran-ordered or long double NPY, a LAS input
+    whose existing ``nx ny nz`` (or ``confidence``) is not a plain float extra dimension, or
+    whose extra dimension is named x, y or z. ``new_names``: the attributes the output adds
+    (they replace the input's of those names). ``spill``: where a cloud of more than ``spill.above`` points keeps its coordinates
     and sensors (files, memory-mapped). Raises CloudFileError as :func:`fileio.read_cloud`
     would."""
     if not ENABLED:
@@ -234,21 +234,18 @@ def _open_ply(path: Path, new_names: list[str], sensor_dims, spill: Spill | None
               ) -> Streamed | None:
     with open(path, "rb") as f:
         fmt, elements, _, comments = fileio._read_ply_header(f, path)
-        start = f.tell()
+        endian = fileio._PLY_ENDIAN[fmt]
+        names = [el.name for el in elements]
+        if endian is None or "vertex" not in names:
+            return None  # ASCII, or the whole-cloud reader's error
+        vertex = elements[names.index("vertex")]
+        props = [p for p, _, _ in vertex.props]
+        if (not {"x", "y", "z"} <= set(props) or len(set(props)) != len(props)
+                or any(c is not None for _, _, c in vertex.props) or vertex.count == 0):
+            return None  # the whole-cloud reader's error
+        blocks, start, notes = fileio._binary_blocks(f, path, fmt, elements, vertex,
+                                                     stamp_of(path))
         size = os.fstat(f.fileno()).st_size
-    endian = fileio._PLY_ENDIAN[fmt]
-    names = [el.name for el in elements]
-    if endian is None or "vertex" not in names:
-        return None  # ASCII, or the whole-cloud reader's error
-    vertex = elements[names.index("vertex")]
-    before = elements[: names.index("vertex")]
-    props = [p for p, _, _ in vertex.props]
-    if (any(c is not None for el in before for _, _, c in el.props)
-            or not {"x", "y", "z"} <= set(props) or len(set(props)) != len(props)
-            or any(c is not None for _, _, c in vertex.props) or vertex.count == 0):
-        return None  # lists to walk first, or the whole-cloud reader's error
-    for el in before:
-        start += el.count * sum(np.dtype(code).itemsize for _, code, _ in el.props)
     dtype = np.dtype([(p, endian + code) for p, code, _ in vertex.props])
     left = max(size - start, 0)
     if left < vertex.count * dtype.itemsize:  # as fileio._read_ply
@@ -277,8 +274,6 @@ def _open_ply(path: Path, new_names: list[str], sensor_dims, spill: Spill | None
             sensor_rows.put(np.column_stack([cols[n].astype(np.float64) for n in sensor_dims]))
     points = point_rows.array()
     sensor = None if sensor_rows is None else sensor_rows.array()
-    notes = [f"dropped PLY element '{el.name}' ({el.count} items): only points are written"
-             for el in elements if el is not vertex]
 
     def write(f: BinaryIO, out: Path, new: dict[str, np.ndarray]) -> list[str]:
         for lo, hi in _ranges(count):
@@ -286,8 +281,9 @@ def _open_ply(path: Path, new_names: list[str], sensor_dims, spill: Spill | None
             pts = np.column_stack([cols[c].astype(np.float64) for c in "xyz"])
             attributes = {k: v[lo:hi] for k, v in new.items()}
             attributes.update((k, cols[k]) for k in attr_names if k not in new)
-            fileio._write_ply_part(f, PointCloud(pts, attributes, coord, comments=comments),
-                                   count, lo == 0)
+            part = PointCloud(pts, attributes, coord, comments=comments, ply_elements=blocks)
+            fileio._write_ply_part(f, part, count, lo == 0)
+        fileio._write_ply_elements(f, part, False, False)
         return []
 
     return Streamed(path, points, attr_names, sensor, notes, write)

@@ -411,7 +411,8 @@ def _estimate_into(args: argparse.Namespace, progress: Progress,
             else:
                 attributes.update((k, v) for k, v in cloud.attributes.items() if k not in replaced)
                 out = fileio.PointCloud(cloud.points, attributes, cloud.coord_dtype, las=cloud.las,
-                                        comments=cloud.comments)
+                                        comments=cloud.comments,
+                                        ply_elements=cloud.ply_elements)
                 notes = fileio.write_cloud(args.output, out, ascii=args.ascii)
         except OSError as exc:  # e.g. a full disk; the old output, if any, is left as it was
             raise fileio.CloudFileError(

@@ -21,6 +21,8 @@ from typing import Any, BinaryIO, Callable
 
 import numpy as np
 
+from ._ply_elements import ElementError, PlyBlock, binary_length, stamp_of
+
 FORMATS = {".ply": "ply", ".xyz": "xyz", ".txt": "xyz", ".csv": "xyz", ".npy": "npy",
            ".las": "las", ".laz": "las"}
 
@@ -42,6 +44,8 @@ class PointCloud:
     las : a LAS input's point format, version, scales and offsets, reused when writing LAS.
     comments : a PLY input's ``comment`` and ``obj_info`` header lines, in order, written again
         into PLY output.
+    ply_elements : a PLY input's other elements (faces, edges, ...), written again into PLY
+        output in their places.
     """
 
     points: np.ndarray
@@ -50,6 +54,7 @@ class PointCloud:
     notes: list[str] = field(default_factory=list)
     las: dict[str, Any] | None = None
     comments: list[str] = field(default_factory=list)
+    ply_elements: list[PlyBlock] = field(default_factory=list)
 
 
 def _fail(path: Any, message: str) -> CloudFileError:
@@ -167,6 +172,10 @@ def write_cloud(path: str | os.PathLike, cloud: PointCloud, *, ascii: bool = Fal
     if fmt != "ply" and cloud.comments:
         notes.append(f"the input's {len(cloud.comments)} PLY comment/obj_info line(s) are not "
                      f"kept in {Path(path).suffix.lower()} output; write .ply to keep them")
+    if fmt != "ply":
+        notes += [f"the input's PLY element '{b.name}' ({b.count} items) is not kept in "
+                  f"{Path(path).suffix.lower()} output; write .ply to keep it"
+                  for b in cloud.ply_elements]
     return notes
 
 
@@ -378,6 +387,7 @@ class _Element:
     count: int
     # (name, value type code, list-count type code or None for a scalar)
     props: list[tuple[str, str, str | None]] = field(default_factory=list)
+    lines: list[str] = field(default_factory=list)  # its header lines (the words as spelled)
 
 
 def _read_ply_header(f: BinaryIO, path: Path) -> tuple[str, list[_Element], int, list[str]]:
@@ -408,12 +418,17 @@ def _read_ply_header(f: BinaryIO, path: Path) -> tuple[str, list[_Element], int,
         if key == "format" and len(words) == 3 and words[1] in _PLY_ENDIAN:
             fmt = words[1]
         elif key == "element" and len(words) == 3 and words[2].isdigit():
-            elements.append(_Element(words[1], int(words[2])))
+            elements.append(_Element(words[1], int(words[2]), lines=[" ".join(words)]))
         elif key == "property" and elements and len(words) == 3 and words[1] in _PLY_TYPES:
             elements[-1].props.append((words[2], _PLY_TYPES[words[1]], None))
+            elements[-1].lines.append(" ".join(words))
         elif (key == "property" and elements and len(words) == 5 and words[1] == "list"
               and words[2] in _PLY_TYPES and words[3] in _PLY_TYPES):
+            if np.dtype(_PLY_TYPES[words[2]]).kind not in "iu":
+                raise _fail(path, f"PLY header line {lines}: a list's length type must be an "
+                                  f"integer type, not {words[2]}")
             elements[-1].props.append((words[4], _PLY_TYPES[words[3]], _PLY_TYPES[words[2]]))
+            elements[-1].lines.append(" ".join(words))
         else:
             raise _fail(path, f"PLY header line {lines} not understood: {' '.join(words)[:60]!r}")
     if fmt is None:
@@ -421,27 +436,59 @@ def _read_ply_header(f: BinaryIO, path: Path) -> tuple[str, list[_Element], int,
     return fmt, elements, lines, comments
 
 
-def _skip_binary(f: BinaryIO, el: _Element, endian: str) -> None:
-    """Move past an element that comes before the vertices (rare: most files put them first)."""
-    if all(count is None for _, _, count in el.props):
-        f.seek(el.count * sum(np.dtype(code).itemsize for _, code, _ in el.props), os.SEEK_CUR)
-        return
-    for _ in range(el.count):  # lists have per-item lengths: walk the items
-        for _, code, count in el.props:
-            size = np.dtype(code).itemsize
-            if count is not None:
-                raw = f.read(np.dtype(count).itemsize)
-                if not raw:
-                    return  # truncated; reading the vertices will say so
-                size *= int(np.frombuffer(raw, endian + count)[0])
-            f.seek(size, os.SEEK_CUR)
+def _block(el: _Element, fmt: str, path: Path, offset: int, length: int, before: bool,
+           stamp: tuple[int, int]) -> PlyBlock:
+    return PlyBlock(el.name, el.count, tuple(el.props), tuple(el.lines), fmt, path, offset,
+                    length, before, stamp)
+
+
+def _dropped(elements: list[_Element]) -> list[str]:
+    return [f"dropped PLY element '{el.name}' ({el.count} items): its data is cut short or "
+            "malformed" for el in elements]
+
+
+def _binary_blocks(f: BinaryIO, path: Path, fmt: str, elements: list[_Element],
+                   vertex: _Element, stamp: tuple[int, int]
+                   ) -> tuple[list[PlyBlock], int, list[str]]:
+    """A binary PLY's other elements as blocks, the offset of the vertex data and notes (on
+    elements after the vertices whose data is cut short or malformed); ``f`` is at the first
+    data byte and is left at the vertex data."""
+    endian = _PLY_ENDIAN[fmt]
+    vertex_size = vertex.count * sum(np.dtype(code).itemsize for _, code, _ in vertex.props)
+    blocks, notes, at = [], [], elements.index(vertex)
+    for i, el in enumerate(elements):
+        if i == at:
+            vertex_start = f.tell()
+            f.seek(vertex_start + vertex_size)
+            continue
+        offset = f.tell()
+        length = binary_length(f, el.props, el.count, endian)
+        if length is None:
+            if i < at:
+                raise _fail(path, f"truncated PLY file: the element '{el.name}' before the "
+                                  "vertices is cut short or malformed")
+            notes = _dropped(elements[i:])
+            break
+        blocks.append(_block(el, fmt, path, offset, length, i < at, stamp))
+        f.seek(offset + length)
+    f.seek(vertex_start)
+    return blocks, vertex_start, notes
+
+
+def _text_lines(f: BinaryIO, count: int) -> bool:
+    """Move past ``count`` lines; False when the file ends first."""
+    for _ in range(count):
+        if not f.readline():
+            return False
+    return True
 
 
 def _read_ply(path: Path) -> PointCloud:
     """The ``vertex`` element of a PLY file (ASCII, binary little or big endian).
 
     Every scalar vertex property other than x y z becomes an attribute, keeping its type; other
-    elements (faces, edges, ...) are dropped with a note.
+    elements (faces, edges, ...) are kept as :class:`PlyBlock` s, to be written again (one whose
+    data is cut short or malformed is dropped with a note).
     """
     with open(path, "rb") as f:
         fmt, elements, header_lines, comments = _read_ply_header(f, path)
@@ -458,14 +505,16 @@ def _read_ply(path: Path) -> PointCloud:
             raise _fail(path, "PLY vertex element has duplicate property names")
         if vertex.count == 0:
             raise _fail(path, "no points in the file")
-        before = elements[: names.index("vertex")]
+        at = names.index("vertex")
         endian = _PLY_ENDIAN[fmt]
+        stamp = stamp_of(path)
+        blocks, notes = [], []
         if endian is None:
             line = header_lines
-            for el in before:  # one item per line in ASCII PLY
-                for _ in range(el.count):
-                    if not f.readline():
-                        break  # truncated; the vertex lines below will say so
+            for el in elements[:at]:  # one item per line in ASCII PLY
+                offset = f.tell()
+                _text_lines(f, el.count)  # truncated: the vertex lines below will say so
+                blocks.append(_block(el, fmt, path, offset, f.tell() - offset, True, stamp))
                 line += el.count
             rows = []
             for _ in range(vertex.count):  # a loop that stops at the end of a truncated file
@@ -483,9 +532,14 @@ def _read_ply(path: Path) -> PointCloud:
                 raise _fail(path, f"PLY ASCII vertex lines should have {len(props)} values each")
             columns = {p: _ply_values(table[:, i], code, p, path)
                        for i, (p, code, _) in enumerate(vertex.props)}
+            for i, el in enumerate(elements[at + 1:]):
+                offset = f.tell()
+                if not _text_lines(f, el.count):
+                    notes = _dropped(elements[at + 1 + i:])
+                    break
+                blocks.append(_block(el, fmt, path, offset, f.tell() - offset, False, stamp))
         else:
-            for el in before:
-                _skip_binary(f, el, endian)
+            blocks, _, notes = _binary_blocks(f, path, fmt, elements, vertex, stamp)
             dtype = np.dtype([(p, endian + code) for p, code, _ in vertex.props])
             size = vertex.count * dtype.itemsize
             left = max(os.fstat(f.fileno()).st_size - f.tell(), 0)
@@ -496,10 +550,8 @@ def _read_ply(path: Path) -> PointCloud:
             columns = {p: data[p].astype(code) for p, code, _ in vertex.props}  # native order
     points = np.column_stack([columns.pop(c).astype(np.float64) for c in "xyz"])
     xtype = dict((p, code) for p, code, _ in vertex.props)["x"]
-    notes = [f"dropped PLY element '{el.name}' ({el.count} items): only points are written"
-             for el in elements if el is not vertex]
     return PointCloud(points, columns, np.dtype(np.float32 if xtype == "f4" else np.float64),
-                      notes, comments=comments)
+                      notes, comments=comments, ply_elements=blocks)
 
 
 def _ply_values(values: np.ndarray, code: str, name: str, path: Path) -> np.ndarray:
@@ -533,22 +585,27 @@ _WRITTEN_BY = "comment written by nglo-rt"
 
 def _write_ply(f: BinaryIO, cloud: PointCloud, ascii: bool) -> list[str]:
     _write_ply_part(f, cloud, len(cloud.points), True, ascii)
+    _write_ply_elements(f, cloud, False, ascii)
     return []
 
 
 def _write_ply_part(f: BinaryIO, cloud: PointCloud, count: int, header: bool,
                     ascii: bool = False) -> None:
-    """Rows of a PLY file of ``count`` vertices, after its header when ``header`` (the streamed
-    writer gives the cloud a chunk at a time, with the same columns each time)."""
+    """Rows of a PLY file of ``count`` vertices, after its header and the elements that come
+    before the vertices when ``header`` (the streamed writer gives the cloud a chunk at a time,
+    with the same columns each time; :func:`_write_ply_elements` writes those after)."""
     columns = [(n, a.astype(_ply_code(a.dtype))) for n, a in _columns(cloud)]
     if header:
         lines = ["ply", f"format {'ascii' if ascii else 'binary_little_endian'} 1.0",
                  *cloud.comments]
         if _WRITTEN_BY not in cloud.comments:
             lines.append(_WRITTEN_BY)
+        lines += [line for b in cloud.ply_elements if b.before_vertex for line in b.header]
         lines.append(f"element vertex {count}")
         lines += [f"property {_PLY_NAMES[_ply_code(a.dtype)]} {n}" for n, a in columns]
+        lines += [line for b in cloud.ply_elements if not b.before_vertex for line in b.header]
         f.write(("\n".join(lines) + "\nend_header\n").encode("ascii"))
+        _write_ply_elements(f, cloud, True, ascii)
     if ascii:
         _write_rows(f, columns, " ")
     else:
@@ -556,6 +613,16 @@ def _write_ply_part(f: BinaryIO, cloud: PointCloud, count: int, header: bool,
         for n, a in columns:
             records[n] = a
         f.write(records.tobytes())
+
+
+def _write_ply_elements(f: BinaryIO, cloud: PointCloud, before: bool, ascii: bool) -> None:
+    """The data of the input's other elements that come before (or after) the vertices."""
+    for block in cloud.ply_elements:
+        if block.before_vertex == before:
+            try:
+                block.write(f, "ascii" if ascii else "binary_little_endian")
+            except ElementError as exc:
+                raise _fail(block.source, str(exc)) from None
 
 
 # ---------------------------------------------------------------------------------------- NPY

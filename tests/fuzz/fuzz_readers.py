@@ -36,17 +36,37 @@ def check_cloud(cloud: fileio.PointCloud) -> None:
         assert name not in ("x", "y", "z"), name
 
 
+def check_ply_output(cloud: fileio.PointCloud, out: str) -> None:
+    """A PLY input's other elements are written again (binary and ASCII): either a file that
+    reads back with the same points and elements, or CloudFileError (a value the output's
+    encoding cannot be given)."""
+    for ascii in (False, True):
+        try:
+            fileio.write_cloud(out, cloud, ascii=ascii)
+        except fileio.CloudFileError:
+            continue
+        again = fileio.read_cloud(out)
+        assert again.points.shape == cloud.points.shape
+        assert [(b.name, b.count) for b in again.ply_elements] == \
+            [(b.name, b.count) for b in cloud.ply_elements]
+        os.unlink(out)
+
+
 def make_target(path: str):
+    out = path + ".out.ply"
+
     def test_one_input(data: bytes) -> None:
         with open(path, "wb") as f:
             f.write(data)
         try:
             cloud = fileio.read_cloud(path)
+            check_cloud(cloud)
+            if cloud.ply_elements:  # they are read from the input when written
+                check_ply_output(cloud, out)
         except fileio.CloudFileError:
             return
         finally:  # libFuzzer ends the process with exit(): nothing is left behind but a crash's
             os.unlink(path)
-        check_cloud(cloud)
 
     return test_one_input
 

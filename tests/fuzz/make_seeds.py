@@ -49,6 +49,19 @@ def ply(out: Path) -> None:
         b"ply\nformat ascii 1.0\nelement face 1\nproperty list uchar int vertex_indices\n"
         b"element vertex 3\nproperty double x\nproperty double y\nproperty double z\n"
         b"property uchar red\nend_header\n3 0 1 2\n0 0 0 255\n1 0 0 0\n0 1 0 7\n")
+    # Elements after the vertices, kept in the output: lists of varying length, two lists in an
+    # item, a scalar-only element (the harness writes them again, binary and ASCII).
+    after = (b"element face 2\nproperty list uchar int vertex_indices\nelement curve 1\n"
+             b"property list ushort float w\nproperty list uchar double k\nelement cam 1\n"
+             b"property short a\nend_header\n")
+    head = (b"element vertex 3\nproperty float x\nproperty float y\nproperty float z\n")
+    (out / "elements_after_le.ply").write_bytes(
+        b"ply\nformat binary_little_endian 1.0\n" + head + after
+        + np.arange(9, dtype="<f4").tobytes() + struct.pack("<B3iB4i", 3, 0, 1, 2, 4, 0, 1, 2, 0)
+        + struct.pack("<H2fBd", 2, 0.5, -1.0, 1, 2.5) + struct.pack("<h", -7))
+    (out / "elements_after_ascii.ply").write_bytes(
+        b"ply\nformat ascii 1.0\n" + head + after
+        + b"0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n4 0 1 2 0\n2 0.5 -1 1 2.5\n-7\n")
 
 
 def text(out: Path) -> None:
