@@ -92,7 +92,7 @@ def stamp_of(path: Path) -> tuple[int, int]:
 
 def binary_length(f: BinaryIO, props, count: int, endian: str) -> int | None:
     """Bytes taken by ``count`` items of ``props`` from ``f``'s position (left unchanged), or
-    None when the file ends first."""
+    None when the file ends first (or a list's length is negative)."""
     start = f.tell()
     left = os.fstat(f.fileno()).st_size - start
     if all(c is None for _, _, c in props):
