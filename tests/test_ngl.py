@@ -53,6 +53,18 @@ def test_same_seed_same_result_for_any_thread_count():
                               ngl_normals(pts, settings=raw, seed=4)[0])
 
 
+@pytest.mark.parametrize("batch", [40, 300, 1000, 1300])
+def test_any_batch_gives_the_same_field_for_any_thread_count(batch):
+    # A step's batch is summed in chunks that depend on its size alone (4 chunks below 1024
+    # samples, 128 samples each from there on), so the raw field is the same bits at any thread
+    # count, whether the chunks divide the batch or not.
+    pts, _ = _torus(20_000, np.random.default_rng(8))  # above 16k points: the batch as given
+    raw = dataclasses.replace(FAST, gradient_axis=True, batch=batch, steps=60)
+    runs = [ngl_normals(pts, settings=raw, num_threads=t, seed=1)[0] for t in (1, 2, 3)]
+    for r in runs[1:]:
+        np.testing.assert_array_equal(r, runs[0])
+
+
 @pytest.mark.parametrize("queries_per_point", [2.5, 0.3])
 def test_query_pools_of_other_sizes_are_searched_whole_and_thread_independent(queries_per_point):
     # Several rounds over the points with a partial last one, and fewer queries than points: the

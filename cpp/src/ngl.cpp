@@ -26,6 +26,17 @@ constexpr std::size_t kSmallCloudBatch = 256;  // the smallest batch a small clo
 
 constexpr std::size_t kChunk = 128;  // samples per gradient chunk (fixed: thread-independent sums)
 
+// A small batch (a small cloud's) goes in 4 chunks of a multiple of 8 samples rather than in
+// chunks of kChunk, so that two threads get even shares: 312 = 128 + 128 + 56 left one thread 184
+// of them, 80 + 80 + 80 + 72 leaves each 160 (8 chunks of 40 were slower: less reuse of the
+// weights a chunk). From 8 x kChunk samples on, chunks of kChunk. It depends on the batch
+// only, so the sums stay the same for any thread count.
+std::size_t gradient_chunk(std::size_t batch) {
+  if (batch >= 8 * kChunk) return kChunk;
+  const std::size_t quarter = (batch + 3) / 4;
+  return (quarter + 7) / 8 * 8;
+}
+
 void check(const NglOptions& o, std::size_t n) {
   auto bad = [](const std::string& what) { throw std::invalid_argument("NGL option " + what); };
   if (n < 2) throw std::invalid_argument("NGL needs at least 2 points, got " + std::to_string(n));
@@ -304,13 +315,14 @@ NglReport ngl_fit(const KnnIndex& index, const NglOptions& o, int threads, float
   // 8 benchmark clouds). From 16k points on the batch is o.batch.
   const std::size_t batch = std::min<std::size_t>(
       static_cast<std::size_t>(o.batch), std::max<std::size_t>(kSmallCloudBatch, n / 16));
-  const std::size_t chunks = (batch + kChunk - 1) / kChunk;
+  const std::size_t chunk = gradient_chunk(batch);
+  const std::size_t chunks = (batch + chunk - 1) / chunk;
   std::vector<float> chunk_grad(chunks * layout.total);
   std::vector<double> chunk_loss(chunks);
   std::vector<float> grad(layout.total);
   std::vector<float> bq(3 * batch), bt(3 * batch);
   std::vector<detail::MlpWorkspace> ws;
-  for (int t = 0; t < threads; ++t) ws.emplace_back(layout, kChunk);
+  for (int t = 0; t < threads; ++t) ws.emplace_back(layout, chunk);
   std::mt19937_64 rng(o.seed ^ 0x51a7e5ULL);
   std::uniform_int_distribution<std::size_t> pick(0, pool.size() - 1);
   const std::size_t tail = std::max(1, o.steps / 20);
@@ -327,7 +339,7 @@ NglReport ngl_fit(const KnnIndex& index, const NglOptions& o, int threads, float
     detail::parallel_for_workers(chunks, 1, threads, [&](std::size_t w, std::size_t c0,
                                                          std::size_t c1) {
       for (std::size_t c = c0; c < c1; ++c) {
-        const std::size_t b = c * kChunk, m = std::min(kChunk, batch - b);
+        const std::size_t b = c * chunk, m = std::min(chunk, batch - b);
         chunk_loss[c] = ws[w].loss_gradient(params.data(), wt, &bq[3 * b], &bt[3 * b], m,
                                             1.0 / double(batch), &chunk_grad[c * layout.total]);
       }
