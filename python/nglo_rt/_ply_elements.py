@@ -103,17 +103,29 @@ def binary_length(f: BinaryIO, props, count: int, endian: str) -> int | None:
     if left <= 0:
         return None
     with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as mm:
-        first = _item_layout(mm, start, props, endian)
-        if first is not None:  # most files: every item's lists as long as the first's
-            dtype = _fixed_dtype(props, first, endian)
-            if count * dtype.itemsize <= left:
-                items = np.memmap(f, dtype, "r", offset=start, shape=(count,))
-                alike = all(bool((items[f"n{i}"] == c).all()) for i, c in enumerate(first))
-                del items
-                if alike:
-                    return count * dtype.itemsize
+        items = _alike_items(mm, start, props, count, endian)
+        if items is not None:  # most files
+            size = items.nbytes
+            del items  # the map cannot close while an array holds it
+            return size
         end = _walk(mm, start, props, count, endian)
     return None if end is None else end - start
+
+
+def _alike_items(buf, pos: int, props, count: int, endian: str):
+    """The ``count`` items at ``pos`` of ``buf`` as one record array (fields of
+    :func:`_fixed_dtype`, a list's length as "n<i>") when every item's lists are as long as the
+    first item's, else None."""
+    first = _item_layout(buf, pos, props, endian)
+    if first is None:
+        return None
+    dtype = _fixed_dtype(props, first, endian)
+    if pos + count * dtype.itemsize > len(buf):
+        return None
+    items = np.frombuffer(buf, dtype, count, pos)
+    if all(bool((items[f"n{i}"] == c).all()) for i, c in enumerate(first)):
+        return items
+    return None
 
 
 def _item_layout(buf, pos: int, props, endian: str) -> list[int] | None:
@@ -169,7 +181,7 @@ def _walk(buf, pos: int, props, count: int, endian: str) -> int | None:
     return pos
 
 
-_TYPE_NAMES = {"i1": "char", "u1": "uchar", "i2": "short", "u2": "ushort", "i4": "int",
+TYPE_NAMES = {"i1": "char", "u1": "uchar", "i2": "short", "u2": "ushort", "i4": "int",
                "u4": "uint", "f4": "float", "f8": "double"}
 _STRUCT = {"i1": "b", "u1": "B", "i2": "h", "u2": "H", "i4": "i", "u4": "I", "f4": "f", "f8": "d"}
 
@@ -185,20 +197,16 @@ def _decode_binary(raw: bytes, block: PlyBlock, endian: str) -> list:
     if block.count == 0:
         return [np.empty(0, code) if count is None else (np.empty(0, np.int64), np.empty(0, code))
                 for _, code, count in props]
-    first = _item_layout(raw, 0, props, endian)
-    dtype = _fixed_dtype(props, first or [], endian) if first is not None else None
-    if dtype is not None and block.count * dtype.itemsize == len(raw):
-        items = np.frombuffer(raw, dtype, block.count)
-        if all((items[f"n{i}"] == c).all() for i, c in enumerate(first)):
-            out, lists = [], iter(range(len(first)))
-            for j, (_, code, count) in enumerate(props):
-                if count is None:
-                    out.append(items[f"s{j}"].astype(code))
-                else:
-                    i = next(lists)
-                    out.append((np.full(block.count, first[i], np.int64),
-                                items[f"v{i}"].astype(code).reshape(-1)))
-            return out
+    items = _alike_items(raw, 0, props, block.count, endian)
+    if items is not None and items.nbytes == len(raw):
+        out, lists = [], iter(range(len(props)))
+        for j, (_, code, count) in enumerate(props):
+            if count is None:
+                out.append(items[f"s{j}"].astype(code))
+            else:
+                i = next(lists)
+                out.append((items[f"n{i}"].astype(np.int64), items[f"v{i}"].astype(code).reshape(-1)))
+        return out
     values = [[] for _ in props]
     lengths = [[] for _ in props]
     pos = 0
@@ -296,7 +304,7 @@ def _numbers(tokens: np.ndarray, code: str, block: PlyBlock) -> np.ndarray:
             | (values > info.max)
     if bad.any():
         raise ElementError(f"its element '{block.name}' holds {tokens[np.flatnonzero(bad)[0]]!r}, "
-                           f"which its {_TYPE_NAMES[code]} property cannot hold")
+                           f"which its {TYPE_NAMES[code]} property cannot hold")
     return values.astype(dtype)
 
 
@@ -338,18 +346,13 @@ def _encode_binary(columns: list, block: PlyBlock, endian: str) -> bytes:
     return b"".join(pieces)
 
 
-def _printf(code: str) -> str:
-    """The printf format :func:`_token` amounts to."""
-    kind = np.dtype(code).kind
-    return "%d" if kind in "iu" else ("%.9g" if code == "f4" else "%.17g")
-
-
-def _token(code: str):
-    """Formats a value of type ``code`` so that reading it back gives the same value."""
-    kind = np.dtype(code).kind
-    if kind in "iu":
-        return lambda v: str(int(v))
-    return (lambda v: "%.9g" % v) if code == "f4" else (lambda v: "%.17g" % v)
+def exact_format(dtype) -> str:
+    """The printf format that writes a value of ``dtype`` so that reading it back as that type
+    gives the same value."""
+    dtype = np.dtype(dtype)
+    if dtype.kind in "biu":
+        return "%d"
+    return "%.9g" if dtype.itemsize <= 4 else "%.17g"
 
 
 def _encode_text(columns: list, block: PlyBlock) -> bytes:
@@ -359,27 +362,28 @@ def _encode_text(columns: list, block: PlyBlock) -> bytes:
         for (_, code, count), c in zip(block.props, columns):
             if count is None:
                 table.append(c.astype(np.float64)[:, None])
-                fmts.append(_printf(code))
+                fmts.append(exact_format(code))
             else:
                 k = next(lists)
                 table.append(c[0].astype(np.float64)[:, None])
                 table.append(c[1].astype(np.float64).reshape(block.count, k))
-                fmts += [_printf(count)] + [_printf(code)] * k
+                fmts += [exact_format(count)] + [exact_format(code)] * k
         out = io.BytesIO()
         np.savetxt(out, np.hstack(table), fmt=fmts, delimiter=" ")
         return out.getvalue()
     starts = [np.concatenate([[0], np.cumsum(c[0])]) if isinstance(c, tuple) else None
               for c in columns]
-    fmts = [(_token(code), _token(count) if count else None) for _, code, count in block.props]
+    fmts = [(exact_format(code), exact_format(count) if count else None)
+            for _, code, count in block.props]
     lines = []
     for item in range(block.count):
         words = []
         for (fmt, cfmt), c, start in zip(fmts, columns, starts):
             if cfmt is None:
-                words.append(fmt(c[item]))
+                words.append(fmt % c[item])
             else:
                 lo, hi = start[item], start[item + 1]
-                words.append(cfmt(hi - lo))
-                words.extend(fmt(v) for v in c[1][lo:hi])
+                words.append(cfmt % (hi - lo))
+                words.extend(fmt % v for v in c[1][lo:hi])
         lines.append(" ".join(words) + "\n")
     return "".join(lines).encode("ascii")

@@ -21,7 +21,8 @@ from typing import Any, BinaryIO, Callable
 
 import numpy as np
 
-from ._ply_elements import ElementError, PlyBlock, binary_length, stamp_of
+from ._ply_elements import (ENDIAN, TYPE_NAMES, ElementError, PlyBlock, binary_length,
+                            exact_format, stamp_of)
 
 FORMATS = {".ply": "ply", ".xyz": "xyz", ".txt": "xyz", ".csv": "xyz", ".npy": "npy",
            ".las": "las", ".laz": "las"}
@@ -340,13 +341,7 @@ def _read_text(path: Path) -> PointCloud:
 
 def _text_formats(columns: list[tuple[str, np.ndarray]]) -> list[str]:
     """printf formats that write each column's values back exactly."""
-    fmts = []
-    for _, a in columns:
-        if a.dtype.kind in "biu":
-            fmts.append("%d")
-        else:
-            fmts.append("%.9g" if a.dtype.itemsize <= 4 else "%.17g")
-    return fmts
+    return [exact_format(a.dtype) for _, a in columns]
 
 
 def _columns(cloud: PointCloud) -> list[tuple[str, np.ndarray]]:
@@ -376,9 +371,8 @@ _PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short":
               "int16": "i2", "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4",
               "uint": "u4", "uint32": "u4", "float": "f4", "float32": "f4", "double": "f8",
               "float64": "f8"}
-_PLY_NAMES = {"i1": "char", "u1": "uchar", "i2": "short", "u2": "ushort", "i4": "int",
-              "u4": "uint", "f4": "float", "f8": "double"}
-_PLY_ENDIAN = {"binary_little_endian": "<", "binary_big_endian": ">", "ascii": None}
+_PLY_NAMES = TYPE_NAMES  # type code -> the PLY name written
+_PLY_ENDIAN = {**ENDIAN, "ascii": None}
 
 
 @dataclass
