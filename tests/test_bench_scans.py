@@ -157,6 +157,55 @@ def test_aerial_scan_of_buildings_labels_and_normals():
     assert np.allclose(sc.sensors[:, 2], lines[0, 0, 2])
 
 
+def _ground_and_leaf(z_leaf: float = 5.0):
+    """A flat 20 m ground square at z = 0 and one 4 m upward-facing square 'leaf' above its
+    middle, each two triangles wound counter-clockwise seen from above."""
+    v = np.array([[0, 0, 0], [20, 0, 0], [20, 20, 0], [0, 20, 0],
+                  [8, 8, z_leaf], [12, 8, z_leaf], [12, 12, z_leaf], [8, 12, z_leaf]], float)
+    f = np.array([[0, 1, 2], [0, 2, 3], [4, 5, 6], [4, 6, 7]])
+    return vs.MeshScene(v, f, np.array([vs.GROUND, vs.GROUND, vs.LEAF, vs.LEAF]))
+
+
+def test_aerial_returns_go_on_through_what_they_hit():
+    mesh = _ground_and_leaf()
+    lines = vs.flight_lines(size=20.0, lines=1, altitude=30.0)
+    clean = dict(noise=vs.RangeNoise(0.0, 0.0), spacing=1.0, fan=21)
+    one = vs.aerial_scan(mesh, lines, **clean)
+    many = vs.aerial_scan(mesh, lines, returns=3, **clean)
+    leaf = one.labels == vs.LEAF
+    assert leaf.any() and (~leaf).any()
+    # The pulses that met the leaf also return from the ground below it; nothing else changes.
+    assert len(many) == len(one) + leaf.sum()
+    firsts = {tuple(p) for p in one.clean}
+    first = np.array([tuple(p) in firsts for p in many.clean])
+    assert first.sum() == len(one) and np.allclose(many.clean[first], one.clean)
+    second = ~first
+    assert (many.labels[second] == vs.GROUND).all()
+    assert (many.labels[np.flatnonzero(second) - 1] == vs.LEAF).all()  # right after its first
+    # Each return's range is measured from the pulse's sensor, farther than the return before.
+    assert np.allclose(many.ranges, np.linalg.norm(many.clean - many.sensors, axis=1))
+    assert (many.ranges[second] > many.ranges[np.flatnonzero(second) - 1]).all()
+    # Within the scanner's dead zone behind a hit there is no second return.
+    close = vs.aerial_scan(_ground_and_leaf(z_leaf=1.0), lines, returns=3, return_gap=1.5, **clean)
+    assert len(close) == len(one)
+
+
+def test_wooded_terrain_leaves_face_up_and_the_ground_is_reached():
+    v, f, lab = vs.wooded_terrain(size=30.0, cells=40, trees=12, seed=2)
+    again = vs.wooded_terrain(size=30.0, cells=40, trees=12, seed=2)
+    assert all(np.array_equal(a, b) for a, b in zip((v, f, lab), again))
+    mesh = vs.MeshScene(v, f, lab)
+    n = mesh.face_normals
+    assert set(np.unique(lab)) == {vs.GROUND, vs.LEAF}
+    assert (n[lab == vs.GROUND, 2] > 0).all()
+    assert (n[lab == vs.LEAF, 2] >= np.cos(np.radians(80)) - 1e-9).all()
+    lines = vs.flight_lines(size=30.0, lines=2, altitude=60.0, ground=float(v[:, 2].min()))
+    sc = vs.aerial_scan(mesh, lines, spacing=0.5, fan=60, returns=4, seed=0)
+    under = sc.labels == vs.GROUND
+    assert 0.1 < under.mean() < 0.9  # the pulses reach the ground between and through the crowns
+    assert (np.einsum("ij,ij->i", sc.normals, sc.sensors - sc.clean) > 0).all()
+
+
 def test_height_field_faces_up():
     v, f = vs.height_field(size=10.0, cells=20, seed=1)
     n = vs.MeshScene(v, f).face_normals

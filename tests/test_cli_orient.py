@@ -295,6 +295,11 @@ def test_non_finite_sensor_position_is_one_error(spy, tmp_path, capsys):
     (_info("outward"), ["--orient", "outward"], "outward (as asked; no inside found: 0 %"),
     (_info("up", vertical_share=0.87), [],
      "up (open terrain-like sheet: 87 % of normals within 30 deg of vertical)"),
+    (_info("up", vertical_share=0.64, parity_checked=False), [],
+     "up (terrain-like, too noisy for the ray check: 64 % of normals within 30 deg of vertical)"),
+    (_info("up", vertical_share=0.65, rays_decided=0.69), [],
+     "up (terrain-like: 65 % of normals within 30 deg of vertical; 69 % of rays decided but its "
+     "down-facing normals are open to the sky)"),
     (_info("bulge"), [], "bulge (open surface: faces the side it bulges to; --viewpoint gives "
                          "the most reliable side for scans)"),
     (_info("view", turned=0.023), [], "view (one open view of a scene: faces the side it was "

@@ -104,6 +104,43 @@ def test_auto_faces_terrain_up():
         assert (normals[:, 2] > 0).mean() >= 0.99
 
 
+def _wood(rng, crowns, per_crown=300, size=40.0, under=0.3):
+    """Aerial LiDAR of a wood, roughly: gentle ground (4 points per m^2, 30 % of it kept under the
+    crowns) and crowns 3 m wide, 8-12 m up, as volumes of scattered returns, cut by the tile's
+    square. Returns the points and how many of the first are ground."""
+    xy = rng.uniform(0, size, (int(4 * size * size), 2))
+    centres = rng.uniform(-2, size + 2, (crowns, 2))
+    gap = np.min(np.linalg.norm(xy[:, None] - centres[None], axis=2), axis=1) > 3
+    xy = xy[gap | (rng.random(len(xy)) < under)]
+    ground = np.column_stack([xy, 0.8 * np.sin(0.15 * xy[:, 0]) * np.cos(0.1 * xy[:, 1])])
+    crowns_ = []
+    for c in centres:
+        u = rng.normal(size=(per_crown, 3))
+        u *= rng.uniform(0, 1, (per_crown, 1)) ** (1 / 3) / np.linalg.norm(u, axis=1, keepdims=True)
+        p = np.column_stack([c + 3 * u[:, :2], 10 + 2 * u[:, 2]])
+        crowns_.append(p[(p[:, :2] >= 0).all(1) & (p[:, :2] <= size).all(1)])
+    return np.concatenate([ground, *crowns_]), len(ground)
+
+
+@pytest.mark.parametrize("crowns, checked", [(60, True), (90, False)])
+def test_auto_faces_the_ground_of_a_wood_up(crowns, checked):
+    # 60 crowns: the ray check finds an inside (the crowns are a lid over the ground) that the
+    # open sky between them overrules; 90: too noisy for the ray check, and terrain-like.
+    # NGL's outward side had turned the ground to face down in both.
+    pts, ground = _wood(np.random.default_rng(crowns), crowns)
+    # Tiled: two tiles, decided on a sample of three quarters of the points (a much sparser
+    # sample can read as closed, with too little open sky to overrule it: docs/design.md).
+    for tile_points in (0, max(10_000, 3 * len(pts) // 4)):
+        normals, info = nglo_rt.estimate(pts, refine=False, num_threads=2, return_info=True,
+                                         tile_points=tile_points)
+        assert info.side == "up" and not info.closed and info.parity_checked == checked
+        assert info.tiles == (1 if tile_points == 0 else 2)
+        assert (normals[:ground, 2] > 0).mean() >= 0.99
+        outward = nglo_rt.estimate(pts, orient="outward", refine=False, num_threads=2,
+                                   tile_points=tile_points)
+        assert (outward[:ground, 2] > 0).mean() <= 0.05  # what the outward side does to it
+
+
 @pytest.mark.parametrize("seed", [7, 8])
 def test_auto_faces_an_open_view_to_its_bulge(seed):
     rng = np.random.default_rng(seed)

@@ -5,14 +5,20 @@
 #include <stdexcept>
 #include <vector>
 
+#include "open_sky.hpp"
 #include "sheets.hpp"
 #include "single_view.hpp"
 
 namespace nglo::detail {
 
-namespace {
+double vertical_share(const float* normals, std::size_t n) {
+  constexpr double kCos30 = 0.8660254037844386;
+  std::size_t vertical = 0;
+  for (std::size_t i = 0; i < n; ++i) vertical += std::fabs(normals[3 * i + 2]) >= kCos30;
+  return n ? double(vertical) / double(n) : 0.0;
+}
 
-constexpr double kCos30 = 0.8660254037844386;
+namespace {
 
 void turn_all(float* normals, std::size_t n) {
   for (std::size_t i = 0; i < 3 * n; ++i) normals[i] = -normals[i];
@@ -42,12 +48,6 @@ double face_targets(std::size_t n, Target&& target, float* normals, double toler
     ++turned;
   }
   return double(turned) / double(n);
-}
-
-double vertical_share(const float* normals, std::size_t n) {
-  std::size_t vertical = 0;
-  for (std::size_t i = 0; i < n; ++i) vertical += std::fabs(normals[3 * i + 2]) >= kCos30;
-  return double(vertical) / double(n);
 }
 
 // The side an open scan's parts face. The largest connected part faces the side it bulges to:
@@ -142,7 +142,7 @@ void open_rule(const double* points, std::size_t n, const KnnIndex* index, int t
 // each tile did, and the bulge of the cloud as one part); `field` as apply_side_rule's.
 void side_rule(const double* points, std::size_t n, const KnnIndex* index, int threads,
                const EstimateOptions& options, float* normals, EstimateInfo& info,
-               const float* field) {
+               const float* field, bool keeps_outward) {
   info.vertical_share = vertical_share(normals, n);
   info.turned = 0;
   auto sheets = [&] {
@@ -179,7 +179,7 @@ void side_rule(const double* points, std::size_t n, const KnnIndex* index, int t
     case Orient::Auto:
       break;
   }
-  if (info.closed || !info.parity_checked) {  // an inside, or too noisy to tell: outward
+  if (keeps_outward) {  // an inside, or too noisy to tell and not terrain-like: outward
     info.side = SideRule::Outward;
     return;
   }
@@ -268,12 +268,23 @@ std::size_t settle_grazing(const KnnIndex& index, const std::uint32_t* ids, std:
 void apply_side_rule(const double* points, std::size_t n, const KnnIndex& index, int threads,
                      const EstimateOptions& options, float* normals, EstimateInfo& info,
                      const float* field) {
-  side_rule(points, n, &index, threads, options, normals, info, field);
+  const bool keep = options.orient == Orient::Auto &&
+                    auto_keeps_outward(index, threads, field ? field : normals, info);
+  side_rule(points, n, &index, threads, options, normals, info, field, keep);
 }
 
 void apply_tiled_side_rule(const double* points, std::size_t n, const EstimateOptions& options,
-                           float* normals, EstimateInfo& info) {
-  side_rule(points, n, nullptr, 1, options, normals, info, nullptr);
+                           float* normals, EstimateInfo& info, bool keeps_outward) {
+  side_rule(points, n, nullptr, 1, options, normals, info, nullptr, keeps_outward);
+}
+
+bool auto_keeps_outward(const KnnIndex& index, int threads, const float* field,
+                        EstimateInfo& info) {
+  const bool terrain_like = vertical_share(field, index.size()) >= kTerrainShare;
+  if (!info.parity_checked) return !terrain_like;
+  if (info.closed && terrain_like && sky_share(index, threads, field) >= kSkyOpen)
+    info.closed = false;
+  return info.closed;
 }
 
 }  // namespace nglo::detail

@@ -30,12 +30,26 @@ void apply_side_rule(const double* points, std::size_t n, const KnnIndex& index,
 // The side rule of a tiled cloud, on the whole cloud once its tiles' sides agree (each tile's
 // sheets already made consistent where the rule asks for it, estimator.cpp): the rules of
 // apply_side_rule (the same constants) without the sheet pass, with info.closed and
-// info.parity_checked from the whole-cloud sample. The bulge rule treats the cloud as one part
-// (turned as a whole if it bulges the other way); the single-view rule follows in estimator.cpp
-// (its layer test on the whole-cloud sample).
+// info.parity_checked from the whole-cloud sample and, under Auto, `keeps_outward` from
+// auto_keeps_outward on the sample. The bulge rule treats the cloud as one part (turned as a
+// whole if it bulges the other way); the single-view rule follows in estimator.cpp (its layer
+// test on the whole-cloud sample).
 // Needs O(1) memory beyond the normals.
 void apply_tiled_side_rule(const double* points, std::size_t n, const EstimateOptions& options,
-                           float* normals, EstimateInfo& info);
+                           float* normals, EstimateInfo& info, bool keeps_outward);
+
+// The share of normals (n x 3 unit) within 30 degrees of the z axis.
+double vertical_share(const float* normals, std::size_t n);
+
+// Whether Auto keeps NGL's outward side, judged on NGL's outward normals `field` (n x 3, the
+// index's points in order). A cloud too noisy for the ray check keeps it unless it is
+// terrain-like (kTerrainShare of the field within 30 deg of the z axis): aerial LiDAR over woods,
+// whose leaves make it noisy, would have its ground turned to face down by NGL's outward vote.
+// A terrain-like cloud the ray check found closed keeps it unless kSkyOpen of its clearly
+// down-facing normals are open to the sky (open_sky.hpp): the crowns of a wood over its ground
+// read as a lid; then info.closed is cleared. Otherwise an inside keeps the outward side.
+bool auto_keeps_outward(const KnnIndex& index, int threads, const float* field,
+                        EstimateInfo& info);
 
 // After the bulge rule (info.side == Bulge): when the cloud is a single view along the mean of its
 // n normals (single_view.hpp; `layers` indexes the cloud's points or a uniform sample of them,
@@ -86,5 +100,10 @@ constexpr double kTerrainShare = 0.5;
 constexpr double kClearlyDown = 0.5;
 // Auto, open, not terrain-like: the largest part is one view when its mean normal is this long.
 constexpr double kViewLike = 0.3;
+// Auto: a terrain-like cloud the ray check found closed is open when at least this share of its
+// clearly down-facing normals lie at the top of their column. Closed benchmark clouds reach at
+// most 0.38 (a sparse stripe's bottom points whose columns hold no top point), and none of them
+// is terrain-like.
+constexpr double kSkyOpen = 0.4;
 
 }  // namespace nglo::detail

@@ -147,6 +147,7 @@ TiledPlan Estimator::Impl::plan_tiles(const double* points, std::size_t n,
   const std::size_t ns = sample.size();
   d.sample_normals.resize(d.inside_rule ? 3 * ns : 0);
   std::vector<float> reach(ns);  // distance to the full cloud's kMarginNeighbours-th neighbour
+  bool auto_outward = true;      // Auto keeps NGL's outward side (decided on the sample)
   {
     std::vector<double> xs(3 * ns);
     for (std::size_t j = 0; j < ns; ++j)
@@ -169,6 +170,8 @@ TiledPlan Estimator::Impl::plan_tiles(const double* points, std::size_t n,
           info.ngl.parity_checked && info.ngl.parity_decided >= detail::kClosedDecided;
       info.parity_checked = info.ngl.parity_checked;
       info.rays_decided = info.ngl.parity_decided;
+      if (o.orient == Orient::Auto)
+        auto_outward = detail::auto_keeps_outward(index, threads, d.sample_normals.data(), info);
     }
   }
   // Each tile's margin: from the sample points it owns (sparser regions get wider margins).
@@ -195,7 +198,7 @@ TiledPlan Estimator::Impl::plan_tiles(const double* points, std::size_t n,
   // Under direction and viewpoint rules, and for open clouds under Auto, each tile's sheets are
   // made consistent (the whole cloud's sheet pass, tile by tile; the tiles then agree).
   d.sheets = o.orient == Orient::Direction || o.orient == Orient::Viewpoint ||
-             (o.orient == Orient::Auto && info.parity_checked && !info.closed);
+             (o.orient == Orient::Auto && !auto_outward);
   info.seconds.index = clock.lap();
   return detail::TiledPlanAccess::make(std::move(data));
 }
@@ -338,7 +341,7 @@ class Collector {
     info.largest_tile = largest_tile_;
     info.tiles_turned = double(turned) / double(n);
     info.sheet_turned = p.sheets ? double(sheet_turned_) / double(tile_points_total_) : 0.0;
-    detail::apply_tiled_side_rule(points_, n, o, normals_, info);
+    detail::apply_tiled_side_rule(points_, n, o, normals_, info, !p.sheets);
     if (o.orient == Orient::Viewpoint) {  // grazing normals, tile by tile with their margins
       std::size_t settled = 0;
       std::vector<std::uint32_t> rows, margin, owner;

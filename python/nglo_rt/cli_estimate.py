@@ -242,11 +242,15 @@ def _percent(share: float, digits: int = 0) -> str:
     return f"{100 * share:.{digits}f} %"
 
 
+def _decided(info: EstimateInfo) -> str:
+    return f"{_percent(info.rays_decided)} of rays decided"
+
+
 def _side_note(info: EstimateInfo, args: argparse.Namespace) -> str:
     """Which side rule was applied, and why, e.g. ``up (open terrain-like sheet: ...)``."""
     turned = f"{_percent(info.turned, 1)} turned one by one"
     if info.side == "outward":
-        decided = f"{_percent(info.rays_decided)} of rays decided"
+        decided = _decided(info)
         if args.orient == "outward":
             found = "closed" if info.closed else "no inside found"
             return f"outward (as asked; {found}: {decided})"
@@ -254,8 +258,13 @@ def _side_note(info: EstimateInfo, args: argparse.Namespace) -> str:
             return f"outward (closed: {decided})"
         return f"outward (too noisy for the ray check to tell closed from open; {SCANS})"
     if info.side == "up":  # chosen by auto
-        return (f"up (open terrain-like sheet: {_percent(info.vertical_share)} of normals within "
-                f"30 deg of vertical)")
+        vertical = f"{_percent(info.vertical_share)} of normals within 30 deg of vertical"
+        if not info.parity_checked:
+            return f"up (terrain-like, too noisy for the ray check: {vertical})"
+        if info.rays_decided >= 0.5:  # an inside the open sky overruled
+            return (f"up (terrain-like: {vertical}; {_decided(info)} but its down-facing "
+                    f"normals are open to the sky)")
+        return f"up (open terrain-like sheet: {vertical})"
     if info.side == "bulge":
         return f"bulge (open surface: faces the side it bulges to; {SCANS})"
     if info.side == "view":

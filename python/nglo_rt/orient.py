@@ -17,12 +17,14 @@ class EstimateInfo:
     """What one :func:`estimate` call decided about the side of its normals.
 
     ``side`` is the rule that was applied: ``"outward"`` (a closed surface, or one too noisy for
-    the ray check to tell: normals face away from the inside), ``"up"`` (an open, terrain-like
-    sheet: normals face +z), ``"view"`` (one open view of a scene, as a range image: a single
-    layer of surface along its mean normal; the side it bulges to is taken as the side it was
-    seen from, and every normal facing away from that direction is turned round), ``"bulge"``
+    the ray check to tell that is not terrain-like: normals face away from the inside), ``"up"``
+    (an open, terrain-like sheet: normals face +z), ``"view"`` (one open view of a scene, as a
+    range image: a single layer of surface along its mean normal; the side it bulges to is taken
+    as the side it was seen from, and every normal facing away from that direction is turned
+    round), ``"bulge"``
     (another open surface: normals face the side it bulges to), ``"direction"`` or
-    ``"viewpoint"`` (as asked). ``closed``: the ray check found an inside; ``rays_decided``: the
+    ``"viewpoint"`` (as asked). ``closed``: the ray check found an inside (unless a
+    terrain-like cloud's down-facing normals are open to the sky); ``rays_decided``: the
     share of its rays whose parity decided (closed clouds >= 0.5); ``vertical_share``: normals
     within 30 degrees of the z axis; ``turned``: the share of normals that the direction,
     viewpoint, up or view rule turned round one by one. ``tiles``: the number of spatial tiles the

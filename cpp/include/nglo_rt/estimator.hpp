@@ -52,7 +52,7 @@ struct NGLO_API EstimateOptions {
 
 // What the side rule decided.
 enum class SideRule {
-  Outward,    // closed (or too noisy to tell): extreme points face away, rays checked thin parts
+  Outward,    // closed (or too noisy to tell, not terrain-like): extreme points face away
   Up,         // an open, terrain-like sheet: towards +z
   Bulge,      // an open surface of an object: towards the side it bulges to (convex side)
   View,       // one open view of an object (a range image): every normal towards the viewer
@@ -71,7 +71,8 @@ struct NGLO_API EstimateSeconds {
 
 struct NGLO_API EstimateInfo {
   SideRule side = SideRule::Outward;
-  bool closed = false;            // the ray check found an inside (>= half its rays decided)
+  bool closed = false;            // the ray check found an inside (>= half its rays decided),
+                                  // unless a terrain-like cloud is open to the sky (design.md)
   bool parity_checked = false;    // the ray check ran (not on clouds noisier than their spacing)
   double rays_decided = 0;        // share of rays whose parity decided (closed: >= 0.5)
   double vertical_share = 0;      // share of normals within 30 deg of the z axis

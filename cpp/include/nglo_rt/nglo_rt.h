@@ -129,7 +129,7 @@ NGLO_API void(nglo_estimate_options_init)(nglo_estimate_options* options);
 /* What the side rule decided for one call. */
 typedef struct nglo_estimate_info {
   const char* side;    /* "outward", "up", "view", "bulge", "direction" or "viewpoint" */
-  int closed;          /* 1 if the ray check found an inside */
+  int closed;          /* 1 if the ray check found an inside (see EstimateInfo::closed) */
   double rays_decided; /* share of the ray check's rays that decided a side */
   double turned;       /* share of normals the side rule turned round one by one */
 } nglo_estimate_info;

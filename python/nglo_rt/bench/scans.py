@@ -66,6 +66,7 @@ MERGED_VIEWS = 6
 REGISTRATION_ROT_DEG = 0.1
 REGISTRATION_SHIFT = 1e-3
 LIDAR_SENSOR_HEIGHT = 1000.0
+WOOD_RETURNS = 4  # returns per pulse over the wood (a discrete-return scanner's usual few)
 BUNNY_SENSOR_DISTANCE = 1.0  # metres along each scan's local +z from its centre
 CONSISTENCY_K = 16
 DEFAULT_TIMEOUT = 120.0
@@ -171,17 +172,22 @@ def _virtual_object_clouds(mesh_dir: Path, shapes: Sequence[str] | None, sizes: 
 def _procedural_clouds(sizes: dict, seed: int) -> list[ScanCloud]:
     out = []
     for i in range(sizes["terrains"]):
-        for kind in ("terrain", "city"):
+        for kind in ("terrain", "city", "wood"):
             s = stable_seed(seed, kind, i)
             if kind == "terrain":
                 v, f = vs.height_field(seed=s)
                 mesh = vs.MeshScene(v, f, np.full(len(f), vs.GROUND))
-            else:
+            elif kind == "city":
                 mesh = vs.MeshScene(*vs.terrain_with_buildings(seed=s))
+            else:
+                mesh = vs.MeshScene(*vs.wooded_terrain(seed=s))
             sc = vs.aerial_scan(mesh, vs.flight_lines(ground=float(mesh.vertices[:, 2].min())),
-                                spacing=sizes["aerial_spacing"], seed=s)
+                                spacing=sizes["aerial_spacing"], returns=WOOD_RETURNS if kind == "wood" else 1,
+                                seed=s)
             up = (sc.labels == vs.GROUND) | (sc.labels == vs.ROOF)
-            out.append(ScanCloud(f"{kind}{i}/aerial", "open procedural", "aerial", sc.points, sc.normals,
+            # A leaf's normal is not the canopy's: the wood is measured by its ground facing up.
+            normals = None if kind == "wood" else sc.normals
+            out.append(ScanCloud(f"{kind}{i}/aerial", "open procedural", "aerial", sc.points, normals,
                                  sc.sensors, up))
     return out
 

@@ -31,10 +31,11 @@ Merged scans (:func:`merged_scan`)
 
 Open surfaces (:func:`height_field`, :func:`terrain_with_buildings`, :func:`aerial_scan`)
     Smooth terrain as a fine triangulated height field, optionally with box buildings (roof +
-    four walls reaching below the ground), scanned by a sensor flying parallel lines high
-    above and sweeping a fan of near-nadir rays across the track (airborne LiDAR). Ground and
-    roof normals face up, walls outward; every point has a label (:data:`GROUND`,
-    :data:`ROOF`, :data:`WALL`).
+    four walls reaching below the ground), or with trees (:func:`wooded_terrain`: crowns of
+    small leaves the pulses pass between), scanned by a sensor flying parallel lines high
+    above and sweeping a fan of near-nadir rays across the track (airborne LiDAR), with up to a
+    few returns per pulse. Ground and roof normals face up, walls outward; every point has a
+    label (:data:`GROUND`, :data:`ROOF`, :data:`WALL`, :data:`LEAF`).
 
 Everything is deterministic for a given seed. Points are float64 ``(N, 3)``, normals float64
 unit ``(N, 3)``, sensors float64 ``(N, 3)``.
@@ -48,14 +49,14 @@ from typing import Sequence
 import numpy as np
 
 __all__ = [
-    "GROUND", "ROOF", "WALL", "NO_LABEL",
+    "GROUND", "ROOF", "WALL", "LEAF", "NO_LABEL",
     "RangeNoise", "Scan", "MeshScene",
     "view_rays", "look_at_sensors", "scan_view", "merged_scan",
-    "height_field", "terrain_with_buildings", "flight_lines", "aerial_scan",
+    "height_field", "terrain_with_buildings", "wooded_terrain", "flight_lines", "aerial_scan",
 ]
 
 #: Per-point / per-triangle labels of the procedural surfaces (``-1``: none).
-NO_LABEL, GROUND, ROOF, WALL = -1, 0, 1, 2
+NO_LABEL, GROUND, ROOF, WALL, LEAF = -1, 0, 1, 2, 3
 
 
 @dataclasses.dataclass(frozen=True)
@@ -370,6 +371,54 @@ def terrain_with_buildings(*, size: float = 80.0, cells: int = 200, relief: floa
     return np.concatenate(all_v), np.concatenate(all_f), np.concatenate(labels)
 
 
+def wooded_terrain(*, size: float = 80.0, cells: int = 200, relief: float = 4.0, trees: int = 200,
+                   leaf_size: float = 0.5, leaves_per_m3: float = 10.0, seed: int = 0
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Terrain (:func:`height_field`) under ``trees`` crowns, as aerial LiDAR sees a wood: each
+    crown an ellipsoid (radius 2-5 m, 0.6 of it tall, its centre 8-20 m above the ground) filled
+    with random leaves, small triangles (about ``leaf_size`` across) facing up at any tilt up to
+    80 degrees, so that a pulse may pass between them and return from leaves further down or
+    from the ground. Crowns may reach over the square's edges (a tile cut from a larger wood).
+
+    Returns:
+        (vertices (V, 3) float64, faces (F, 3) int64, face labels (F,) int8 of :data:`GROUND`
+        and :data:`LEAF`); the ground faces up.
+    """
+    verts, faces = height_field(size=size, cells=cells, relief=relief, hills=10, seed=seed)
+    rng = np.random.default_rng([seed, 404])
+    centres = rng.uniform(-0.05 * size, 1.05 * size, (trees, 2))
+    radius = rng.uniform(2.0, 5.0, trees)
+    lift = rng.uniform(8.0, 20.0, trees)
+    ground = _terrain_height(verts, cells, size, np.clip(centres, 0, size))
+    leaf_v, leaf_f = [], []
+    n_v = len(verts)
+    for c, r, h, g in zip(centres, radius, lift, ground):
+        count = int(leaves_per_m3 * 4.0 / 3.0 * np.pi * r ** 3 * 0.6)
+        u = rng.standard_normal((count, 3))
+        u *= (rng.uniform(0, 1, (count, 1)) ** (1 / 3)) / np.linalg.norm(u, axis=1, keepdims=True)
+        at = np.c_[c[0] + r * u[:, 0], c[1] + r * u[:, 1], g + h + 0.6 * r * u[:, 2]]
+        # A leaf: an equilateral triangle about its centre, its normal tilted from +z by up to
+        # 80 degrees, wound counter-clockwise seen from its upper side.
+        tilt = np.radians(rng.uniform(0, 80, count))
+        az = rng.uniform(0, 2 * np.pi, count)
+        nrm = np.c_[np.sin(tilt) * np.cos(az), np.sin(tilt) * np.sin(az), np.cos(tilt)]
+        e1 = np.cross(nrm, [1.0, 0.0, 0.0])
+        e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+        e2 = np.cross(nrm, e1)
+        spin = rng.uniform(0, 2 * np.pi, count)[:, None]
+        a = np.cos(spin) * e1 + np.sin(spin) * e2
+        b = np.cross(nrm, a)
+        corners = [at + leaf_size / np.sqrt(3) * (np.cos(k) * a + np.sin(k) * b)
+                   for k in (0.0, 2 * np.pi / 3, 4 * np.pi / 3)]
+        leaf_v.append(np.stack(corners, axis=1).reshape(-1, 3))
+        leaf_f.append(n_v + np.arange(3 * count).reshape(-1, 3))
+        n_v += 3 * count
+    labels = np.concatenate([np.full(len(faces), GROUND, np.int8),
+                             np.full(sum(len(f) for f in leaf_f), LEAF, np.int8)])
+    return (np.concatenate([verts, *leaf_v]), np.concatenate([faces, *leaf_f]).astype(np.int64),
+            labels)
+
+
 def flight_lines(*, size: float = 80.0, lines: int = 3, altitude: float = 120.0, margin: float = 5.0,
                  ground: float = 0.0) -> np.ndarray:
     """Parallel flight lines along +y over ``[0, size]^2``: (lines, 2, 3) float64 start and
@@ -381,11 +430,15 @@ def flight_lines(*, size: float = 80.0, lines: int = 3, altitude: float = 120.0,
 
 def aerial_scan(mesh: MeshScene, lines: np.ndarray, *, spacing: float = 0.5, fan: int = 100,
                 half_angle_deg: float = 18.0, noise: RangeNoise = RangeNoise(0.02, 1e-4),
-                max_incidence_deg: float = 85.0, seed: int = 0) -> Scan:
+                max_incidence_deg: float = 85.0, returns: int = 1, return_gap: float = 1.5,
+                seed: int = 0) -> Scan:
     """Airborne LiDAR over ``mesh``: along each line of ``lines`` (L, 2, 3) the sensor fires,
     every ``spacing`` units along the track, a fan of ``fan`` rays across the track from
     ``-half_angle_deg`` to ``+half_angle_deg`` off nadir. Each point's sensor is the position it
     was fired from; ``view`` is the line index. Noise defaults: 2 cm + 1e-4 x range (metres).
+    ``returns`` > 1: a pulse that hits goes on from ``return_gap`` beyond the hit (a discrete-
+    return scanner's dead zone) for up to that many returns in all (through foliage); the
+    returns of one pulse follow its first.
     """
     rng = np.random.default_rng([seed, 303])
     ang = np.radians(np.linspace(-half_angle_deg, half_angle_deg, fan))
@@ -401,5 +454,29 @@ def aerial_scan(mesh: MeshScene, lines: np.ndarray, *, spacing: float = 0.5, fan
         origins.append(np.repeat(pos, fan, axis=0))
         dirs.append(np.tile(d, (len(pos), 1)))
         view.append(np.full(len(pos) * fan, li))
-    return _hits(mesh, np.concatenate(origins), np.concatenate(dirs), noise, max_incidence_deg, rng,
-                 np.concatenate(view))
+    o, d, v = np.concatenate(origins), np.concatenate(dirs), np.concatenate(view)
+    if returns <= 1:
+        return _hits(mesh, o, d, noise, max_incidence_deg, rng, v)
+    pulses, nth, clean, faces = [], [], [], []
+    start, pulse = o, np.arange(len(o))
+    for r in range(returns):
+        t, face = mesh.cast(start, d[pulse])
+        hit = (face >= 0) & np.isfinite(t) & (t > 0)
+        at = start[hit] + t[hit, None] * d[pulse[hit]]
+        n = mesh.face_normals[face[hit]]
+        seen = -np.einsum("ij,ij->i", d[pulse[hit]], n) >= np.cos(np.radians(max_incidence_deg))
+        pulses.append(pulse[hit][seen])
+        nth.append(np.full(int(seen.sum()), r))
+        clean.append(at[seen])
+        faces.append(face[hit][seen])
+        start, pulse = at + return_gap * d[pulse[hit]], pulse[hit]
+        if len(pulse) == 0:
+            break
+    pulse, nth = np.concatenate(pulses), np.concatenate(nth)
+    order = np.lexsort((nth, pulse))  # by pulse, then return
+    pulse, clean, face = pulse[order], np.concatenate(clean)[order], np.concatenate(faces)[order]
+    ranges = np.linalg.norm(clean - o[pulse], axis=1)
+    offset = rng.standard_normal(len(pulse)) * noise.sigma(ranges)
+    return Scan(points=clean + offset[:, None] * d[pulse], normals=mesh.face_normals[face].copy(),
+                sensors=o[pulse].copy(), view=v[pulse].astype(np.int32), ranges=ranges,
+                labels=mesh.face_labels[face], clean=clean)
