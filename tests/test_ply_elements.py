@@ -226,6 +226,35 @@ def test_an_input_changed_before_the_output_is_written_fails_cleanly(tmp_path, m
     assert sorted(p.name for p in tmp_path.iterdir()) == ["in.ply"]  # no output, no temporary
 
 
+def test_items_without_values_are_not_written_as_more_ascii_lines_than_the_input_has_bytes(tmp_path):
+    # A binary element without properties takes no bytes whatever its count; as ASCII each item
+    # is a line. The fuzzer's count of 2.4e26 raised OverflowError (a crash) writing them.
+    src = tmp_path / "in.ply"
+    raw = ply_bytes("binary_little_endian", points(), {"marker": ([], [()] * 5)})
+    src.write_bytes(raw)
+    fileio.write_cloud(tmp_path / "out5.ply", fileio.read_cloud(src), ascii=True)
+    again = fileio.read_cloud(tmp_path / "out5.ply")
+    assert [(b.name, b.count) for b in again.ply_elements] == [("marker", 5)]
+    for count in (2 * len(raw), 244444444444444444444444444):
+        src.write_bytes(raw.replace(b"element marker 5", f"element marker {count}".encode()))
+        cloud = fileio.read_cloud(src)
+        assert [(b.name, b.count) for b in cloud.ply_elements] == [("marker", count)]
+        fileio.write_cloud(tmp_path / "out.ply", cloud)  # binary: no bytes, as in the input
+        assert fileio.read_cloud(tmp_path / "out.ply").ply_elements[0].count == count
+        with pytest.raises(fileio.CloudFileError, match="'marker' has .* items with no values"):
+            fileio.write_cloud(tmp_path / "out.ply", cloud, ascii=True)
+
+
+def test_a_vertex_count_beyond_any_file_before_other_elements_is_a_clear_error(tmp_path):
+    # The fuzzer's count of 3e121 overflowed the seek past the vertices (ValueError, a crash).
+    src = tmp_path / "in.ply"
+    raw = ply_bytes("binary_little_endian", points(), {"face": elements(np.random.default_rng(6))["face"]})
+    for count in (100 * N, 3 * 10 ** 121):
+        src.write_bytes(raw.replace(f"element vertex {N}".encode(), f"element vertex {count}".encode()))
+        with pytest.raises(fileio.CloudFileError, match=f"truncated PLY file: .* of {count} vertices"):
+            fileio.read_cloud(src)
+
+
 def test_a_bad_ascii_value_is_an_error_naming_the_element(tmp_path, capsys):
     src = tmp_path / "in.ply"
     src.write_bytes(ply_bytes("ascii", points(), {"face": elements(np.random.default_rng(5))["face"]})

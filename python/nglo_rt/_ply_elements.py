@@ -72,7 +72,18 @@ class PlyBlock:
                     left -= len(piece)
             return
         if not self.props:  # items without values: empty lines, or no bytes
-            f.write(b"\n" * self.count if encoding == ASCII else b"")
+            if encoding == ASCII:
+                # Only a binary input holds such items in no bytes; as many lines as it has
+                # bytes at most, so that a bogus count cannot grow the output without bound.
+                if self.count > self.stamp[0]:
+                    raise ElementError(f"its element '{self.name}' has {self.count} items with "
+                                       "no values, more than the input has bytes: not written "
+                                       "as ASCII lines")
+                left = self.count
+                while left:
+                    n = min(left, _COPY_CHUNK)
+                    f.write(b"\n" * n)
+                    left -= n
             return
         with open(self.source, "rb") as src:
             src.seek(self.offset)

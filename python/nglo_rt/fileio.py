@@ -448,11 +448,16 @@ def _binary_blocks(f: BinaryIO, path: Path, fmt: str, elements: list[_Element],
     elements after the vertices whose data is cut short or malformed); ``f`` is at the first
     data byte and is left at the vertex data."""
     endian = _PLY_ENDIAN[fmt]
-    vertex_size = vertex.count * sum(np.dtype(code).itemsize for _, code, _ in vertex.props)
+    item = sum(np.dtype(code).itemsize for _, code, _ in vertex.props)
+    vertex_size = vertex.count * item
     blocks, notes, at = [], [], elements.index(vertex)
     for i, el in enumerate(elements):
         if i == at:
             vertex_start = f.tell()
+            left = max(os.fstat(f.fileno()).st_size - vertex_start, 0)
+            if left < vertex_size:  # before the seek: a bogus count must not overflow it
+                raise _fail(path, f"truncated PLY file: {left // max(item, 1)} of "
+                                  f"{vertex.count} vertices present")
             f.seek(vertex_start + vertex_size)
             continue
         offset = f.tell()
