@@ -6,10 +6,7 @@
 // down with nothing above it, which no closed surface shows.
 #pragma once
 
-#include <algorithm>
-#include <cmath>
 #include <cstddef>
-#include <cstdint>
 #include <vector>
 
 #include "nglo_rt/knn.hpp"
@@ -32,31 +29,15 @@ inline double sky_share(const KnnIndex& index, int threads, const float* normals
   if (n < 2 || 100 * down < n) return 0.0;
   const double h = point_spacing(index, threads);
   if (!(h > 0)) return 0.0;
-  const double* p = index.centred_points();
-  const double cell = kSkyCell * h;
-  struct Item {
-    std::int64_t u, v;
-    std::size_t i;
-  };
-  std::vector<Item> items(n);
-  for (std::size_t i = 0; i < n; ++i)
-    items[i] = {std::int64_t(std::floor(p[3 * i] / cell)),
-                std::int64_t(std::floor(p[3 * i + 1] / cell)), i};
-  std::sort(items.begin(), items.end(), [](const Item& l, const Item& r) {
-    return l.u != r.u ? l.u < r.u : l.v != r.v ? l.v < r.v : l.i < r.i;
-  });
+  const double up[3] = {0, 0, 1};
+  const std::vector<ColumnItem> items = columns(index, up, kSkyCell * h);
   std::size_t open = 0;
-  for (std::size_t a = 0; a < n;) {
-    std::size_t b = a + 1;
-    double top = p[3 * items[a].i + 2];
-    for (; b < n && items[b].u == items[a].u && items[b].v == items[a].v; ++b)
-      top = std::max(top, p[3 * items[b].i + 2]);
-    for (std::size_t j = a; j < b; ++j) {
-      const std::size_t i = items[j].i;
-      open += normals[3 * i + 2] < -kSkyDown && p[3 * i + 2] >= top - kSkyTolerance * h;
-    }
-    a = b;
-  }
+  for_each_column(items, [&](std::size_t a, std::size_t b) {
+    const double top = items[b - 1].depth;  // sorted by depth within the column
+    for (std::size_t j = a; j < b; ++j)
+      open += normals[3 * items[j].i + 2] < -kSkyDown &&
+              items[j].depth >= top - kSkyTolerance * h;
+  });
   return double(open) / double(down);
 }
 

@@ -42,11 +42,18 @@ inline double point_spacing(const KnnIndex& index, int threads) {
   return *mid;
 }
 
-// The share of two-layer cells of the index's points projected along `dir` (unit).
-inline double two_layer_share(const KnnIndex& index, int threads, const double dir[3]) {
+// A point of the index projected along a unit direction: its cell (side `cell`) of the plane
+// across the direction, its depth along it, its index.
+struct ColumnItem {
+  std::int64_t u, v;
+  double depth;
+  std::size_t i;
+};
+
+// The index's points projected along `dir` (unit) onto cells of side `cell`, sorted by cell and
+// then by depth; for dir = +z the cells are those of the x and y coordinates.
+inline std::vector<ColumnItem> columns(const KnnIndex& index, const double dir[3], double cell) {
   const std::size_t n = index.size();
-  const double h = point_spacing(index, threads);
-  if (!(h > 0) || n < 2) return 1.0;  // no spacing to measure layers by: not a view
   // An orthonormal basis (a, b, dir).
   const double* z = dir;
   double a[3] = {0, 0, 0};
@@ -58,32 +65,44 @@ inline double two_layer_share(const KnnIndex& index, int threads, const double d
   const double b[3] = {z[1] * a[2] - z[2] * a[1], z[2] * a[0] - z[0] * a[2],
                        z[0] * a[1] - z[1] * a[0]};
   const double* p = index.centred_points();
-  const double cell = kViewCell * h;
-  struct Item {
-    std::int64_t u, v;
-    double depth;
-  };
-  std::vector<Item> items(n);
+  std::vector<ColumnItem> items(n);
   for (std::size_t i = 0; i < n; ++i) {
     const double* q = p + 3 * i;
     const double x = q[0] * a[0] + q[1] * a[1] + q[2] * a[2];
     const double y = q[0] * b[0] + q[1] * b[1] + q[2] * b[2];
     items[i] = {std::int64_t(std::floor(x / cell)), std::int64_t(std::floor(y / cell)),
-                q[0] * z[0] + q[1] * z[1] + q[2] * z[2]};
+                q[0] * z[0] + q[1] * z[1] + q[2] * z[2], i};
   }
-  std::sort(items.begin(), items.end(), [](const Item& l, const Item& r) {
+  std::sort(items.begin(), items.end(), [](const ColumnItem& l, const ColumnItem& r) {
     return l.u != r.u ? l.u < r.u : l.v != r.v ? l.v < r.v : l.depth < r.depth;
   });
-  std::size_t filled = 0, layered = 0;
-  for (std::size_t i = 0; i < n;) {
-    std::size_t j = i + 1;
-    bool gap = false;
-    for (; j < n && items[j].u == items[i].u && items[j].v == items[i].v; ++j)
-      gap = gap || items[j].depth - items[j - 1].depth > kViewGap * h;
-    filled += j - i >= 2;
-    layered += gap;
-    i = j;
+  return items;
+}
+
+// Calls visit(first, last) for each cell's run of `items` (as columns() sorts them).
+template <class Visit>
+void for_each_column(const std::vector<ColumnItem>& items, Visit&& visit) {
+  for (std::size_t a = 0, n = items.size(); a < n;) {
+    std::size_t b = a + 1;
+    while (b < n && items[b].u == items[a].u && items[b].v == items[a].v) ++b;
+    visit(a, b);
+    a = b;
   }
+}
+
+// The share of two-layer cells of the index's points projected along `dir` (unit).
+inline double two_layer_share(const KnnIndex& index, int threads, const double dir[3]) {
+  const double h = point_spacing(index, threads);
+  if (!(h > 0) || index.size() < 2) return 1.0;  // no spacing to measure layers by: not a view
+  const std::vector<ColumnItem> items = columns(index, dir, kViewCell * h);
+  std::size_t filled = 0, layered = 0;
+  for_each_column(items, [&](std::size_t a, std::size_t b) {
+    bool gap = false;
+    for (std::size_t j = a + 1; j < b; ++j)
+      gap = gap || items[j].depth - items[j - 1].depth > kViewGap * h;
+    filled += b - a >= 2;
+    layered += gap;
+  });
   return filled ? double(layered) / double(filled) : 1.0;
 }
 

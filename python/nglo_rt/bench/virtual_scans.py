@@ -455,7 +455,7 @@ def aerial_scan(mesh: MeshScene, lines: np.ndarray, *, spacing: float = 0.5, fan
         dirs.append(np.tile(d, (len(pos), 1)))
         view.append(np.full(len(pos) * fan, li))
     o, d, v = np.concatenate(origins), np.concatenate(dirs), np.concatenate(view)
-    if returns <= 1:
+    if returns <= 1:  # first returns as every other scan casts them (their clouds' bits kept)
         return _hits(mesh, o, d, noise, max_incidence_deg, rng, v)
     pulses, nth, clean, faces = [], [], [], []
     start, pulse = o, np.arange(len(o))
