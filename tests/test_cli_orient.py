@@ -300,6 +300,9 @@ def test_non_finite_sensor_position_is_one_error(spy, tmp_path, capsys):
     (_info("up", vertical_share=0.65, rays_decided=0.69), [],
      "up (terrain-like: 65 % of normals within 30 deg of vertical; 69 % of rays decided but its "
      "down-facing normals are open to the sky)"),
+    (_info("up", vertical_share=0.66, rays_decided=0.81, scattered=True), [],
+     "up (terrain-like: 66 % of normals within 30 deg of vertical; 81 % of rays decided but its "
+     "points scatter off their surfaces, as the returns of leaves do)"),
     (_info("bulge"), [], "bulge (open surface: faces the side it bulges to; --viewpoint gives "
                          "the most reliable side for scans)"),
     (_info("view", turned=0.023), [], "view (one open view of a scene: faces the side it was "

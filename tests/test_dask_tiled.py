@@ -37,8 +37,8 @@ def same(a, b):
         if isinstance(x, np.ndarray):
             np.testing.assert_array_equal(x, y)
         else:  # EstimateInfo: what was decided (the seconds differ)
-            for name in ("side", "closed", "rays_decided", "tiles", "largest_tile", "tiles_turned",
-                         "sheet_turned", "turned"):
+            for name in ("side", "closed", "scattered", "rays_decided", "tiles", "largest_tile",
+                         "tiles_turned", "sheet_turned", "turned"):
                 assert getattr(x, name) == getattr(y, name), name
 
 

@@ -95,6 +95,21 @@ def test_auto_faces_closed_shapes_outward():
                                                             num_threads=2))
 
 
+def test_auto_checks_a_flat_closed_shape():
+    # A torus flattened 4x: terrain-like, and the ~128 neighbours that measure the noise reach
+    # both of its sides, so they spread more than a point spacing off one plane. Its surface
+    # noise (16 nearest) is ~0, so the ray check runs; unchecked, it had been taken for an open
+    # terrain-like cloud and faced up (the bottom inside-out, ~50 % on the true side).
+    pts, truth = torus(6000, np.random.default_rng(5))
+    scale = np.array([1.0, 1.0, 0.25])
+    pts, truth = pts * scale, truth / scale
+    normals, info = nglo_rt.estimate(pts, refine=False, num_threads=2, return_info=True)
+    assert info.vertical_share >= 0.5  # terrain-like
+    assert info.parity_checked and not info.scattered
+    assert info.side == "outward" and info.closed
+    assert _side(normals, truth).mean() >= 0.95
+
+
 def test_auto_faces_terrain_up():
     rng = np.random.default_rng(6)
     pts, truth = _terrain(4000, rng)
@@ -122,18 +137,21 @@ def _wood(rng, crowns, per_crown=300, size=40.0, under=0.3):
     return np.concatenate([ground, *crowns_]), len(ground)
 
 
-@pytest.mark.parametrize("crowns, checked", [(60, True), (90, False)])
-def test_auto_faces_the_ground_of_a_wood_up(crowns, checked):
-    # 60 crowns: the ray check finds an inside (the crowns are a lid over the ground) that the
-    # open sky between them overrules; 90: too noisy for the ray check, and terrain-like.
-    # NGL's outward side had turned the ground to face down in both.
-    pts, ground = _wood(np.random.default_rng(crowns), crowns)
-    # Tiled: two tiles, decided on a sample of three quarters of the points (a much sparser
-    # sample can read as closed, with too little open sky to overrule it: docs/design.md).
+@pytest.mark.parametrize("crowns, per_crown, size, checked, scattered", [
+    (135, 100, 60.0, True, False), (90, 300, 40.0, False, True), (130, 150, 40.0, True, True)])
+def test_auto_faces_the_ground_of_a_wood_up(crowns, per_crown, size, checked, scattered):
+    # 135 thin crowns over 60 m: the ray check finds an inside (the crowns are a lid over the
+    # ground) that the open sky between them overrules; 90 over 40 m: too noisy for the ray
+    # check, and terrain-like; 130: an inside under crowns that hide most of the sky, not
+    # trusted as most points are scattered returns. NGL's outward side turns the ground to face
+    # down in all three.
+    pts, ground = _wood(np.random.default_rng(crowns), crowns, per_crown, size)
+    # Tiled: two tiles, decided on a sample of three quarters of the points.
     for tile_points in (0, max(10_000, 3 * len(pts) // 4)):
         normals, info = nglo_rt.estimate(pts, refine=False, num_threads=2, return_info=True,
                                          tile_points=tile_points)
         assert info.side == "up" and not info.closed and info.parity_checked == checked
+        assert info.scattered == scattered
         assert info.tiles == (1 if tile_points == 0 else 2)
         assert (normals[:ground, 2] > 0).mean() >= 0.99
         outward = nglo_rt.estimate(pts, orient="outward", refine=False, num_threads=2,

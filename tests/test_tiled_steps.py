@@ -38,8 +38,9 @@ def in_steps(points, order=None, **options):
 
 
 def same_info(a, b):
-    for name in ("side", "closed", "parity_checked", "rays_decided", "vertical_share", "turned",
-                 "sheet_turned", "tiles", "largest_tile", "tiles_turned"):
+    for name in ("side", "closed", "parity_checked", "scattered", "rays_decided",
+                 "vertical_share", "turned", "sheet_turned", "tiles", "largest_tile",
+                 "tiles_turned"):
         assert getattr(a, name) == getattr(b, name), name
 
 

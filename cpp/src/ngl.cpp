@@ -394,6 +394,7 @@ NglReport ngl_fit(const KnnIndex& index, const NglOptions& o, int threads, float
     detail::ParityOutcome outcome;
     report.parity_flipped =
         double(parity_flip(x, rows, scale, normals, threads, &outcome)) / double(n);
+    report.parity_scattered = outcome.scattered;
     report.parity_checked = outcome.checked;
     report.parity_decided = outcome.decided;
     report.closed = outcome.closed;

@@ -282,7 +282,8 @@ bool auto_keeps_outward(const KnnIndex& index, int threads, const float* field,
                         EstimateInfo& info) {
   const bool terrain_like = vertical_share(field, index.size()) >= kTerrainShare;
   if (!info.parity_checked) return !terrain_like;
-  if (info.closed && terrain_like && sky_share(index, threads, field) >= kSkyOpen)
+  if (info.closed && terrain_like &&
+      (info.ngl.parity_scattered || sky_share(index, threads, field) >= kSkyOpen))
     info.closed = false;
   return info.closed;
 }

@@ -45,7 +45,9 @@ double vertical_share(const float* normals, std::size_t n);
 // index's points in order). A cloud too noisy for the ray check keeps it unless it is
 // terrain-like (kTerrainShare of the field within 30 deg of the z axis): aerial LiDAR over woods,
 // whose leaves make it noisy, would have its ground turned to face down by NGL's outward vote.
-// A terrain-like cloud the ray check found closed keeps it unless kSkyOpen of its clearly
+// A terrain-like cloud the ray check found closed keeps it unless its points are scattered
+// (info.ngl.parity_scattered: parity means little through the volumes of returns that crowns
+// leave, and flat closed shapes are clean, at most 0.43 spacings) or kSkyOpen of its clearly
 // down-facing normals are open to the sky (open_sky.hpp): the crowns of a wood over its ground
 // read as a lid; then info.closed is cleared. Otherwise an inside keeps the outward side.
 bool auto_keeps_outward(const KnnIndex& index, int threads, const float* field,

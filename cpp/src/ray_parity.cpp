@@ -20,7 +20,11 @@ constexpr int kMaxCells = 512;     // grid cells per axis at most (a 16 MB bit g
 // 100k points: coarser cells merge thin parts (they abstain), finer ones leave holes; cells sized
 // by the noise did not help noisy clouds, so those are left alone instead.
 constexpr double kCellPerSpacing = 1.25;  // cell size in units of the 8th-neighbour distance
-constexpr double kMaxNoisePerSpacing = 1.0;  // no check where RayParityInput::noise >= this x spacing
+// No check where RayParityInput::noise >= this x spacing, unless the cloud is not scattered
+// (surface noise below kMaxPointNoise): then the wide spread is a flat shape's two sides within
+// the ~128 neighbours, not noise (the benchmark meshes flattened 4x: noise up to 1.34 spacings,
+// surface noise at most 0.43).
+constexpr double kMaxNoisePerSpacing = 1.0;
 constexpr int kGap = 1;         // empty cells that end an occupied run
 // Walls are told apart by the points near the ray: those within kTubeRadius spacings of its
 // line; along it, a point more than the tolerance (kWallTolerance spacings, or kNoiseTolerance
@@ -36,9 +40,9 @@ constexpr double kSplat = 0.6;
 constexpr int kMinVotes = 5;    // a part is turned round on at least this many inward votes ...
 constexpr int kVoteRatio = 3;   // ... and this many times as many inward as outward votes
 constexpr int kMinPointVotes = 3;  // the same for a point among its neighbours on its side
-// No point step where surface_noise >= this x spacing: there neighbouring rays err together.
-// On the training split no-noise and low-noise clouds lie at 0.00-0.41, medium noise at
-// 0.52-0.55; the point step helped the former and cost the latter.
+// No point step where surface_noise >= this x spacing (the cloud is scattered): there
+// neighbouring rays err together. On the training split no-noise and low-noise clouds lie at
+// 0.00-0.41, medium noise at 0.52-0.55; the point step helped the former and cost the latter.
 constexpr double kMaxPointNoise = 0.45;
 constexpr int kPasses = 3;      // passes at most, of each kind
 // Clouds where fewer rays than this share decide are left alone: parity means nothing without an
@@ -321,8 +325,10 @@ std::size_t flip_inward_patches(const RayParityInput& in, float* normals, int nu
   ParityOutcome none;
   ParityOutcome& out = outcome != nullptr ? *outcome : none;
   out = ParityOutcome{};
+  if (in.n == 0) return 0;
+  out.scattered = !(in.surface_noise < kMaxPointNoise * in.spacing);
   // Noise beyond the sampling spacing makes the occupied shell porous and the parity a coin toss.
-  if (in.n == 0 || in.noise >= kMaxNoisePerSpacing * in.spacing) return 0;
+  if (in.noise >= kMaxNoisePerSpacing * in.spacing && out.scattered) return 0;
   const OccupancyGrid grid(in.x, normals, in.local_spacing, in.n, kCellPerSpacing * in.spacing);
   std::vector<signed char> vote = cast_votes(in, grid, normals, num_threads);
   const auto decided = in.n - static_cast<std::size_t>(std::count(vote.begin(), vote.end(), 0));
@@ -335,7 +341,7 @@ std::size_t flip_inward_patches(const RayParityInput& in, float* normals, int nu
   std::vector<unsigned char> turned(in.n, 0);
   for (int pass = 0; pass < kPasses; ++pass)
     if (part_pass(in, grid, normals, vote, turned) == 0) break;
-  if (in.surface_noise < kMaxPointNoise * in.spacing)
+  if (!out.scattered)
     for (int pass = 0; pass < kPasses; ++pass)
       if (point_pass(in, normals, vote, turned) == 0) break;
   return static_cast<std::size_t>(std::count(turned.begin(), turned.end(), 1));

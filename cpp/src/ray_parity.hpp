@@ -27,14 +27,17 @@ struct RayParityInput {
 // into a right one is voted on apart), and turns round the parts whose votes say inward (at
 // least 5, 3x as many as outward), until a pass turns nothing (at most 3 passes); last, in up
 // to 3 passes, each point whose votes with those of its k neighbours on its side say inward (at
-// least 3, 3x as many as outward), on clouds whose surface noise is below 0.45 spacings.
+// least 3, 3x as many as outward), on clouds whose surface noise is below 0.45 spacings (not
+// scattered).
 // Rays whose two directions agree in parity (holes, open surfaces) abstain, and a cloud where
 // fewer than 10 % of the rays decide is left as it is; clouds whose noise exceeds the point
-// spacing are not checked at all. Deterministic and independent of num_threads. Returns how many
-// normals changed side.
-// What the check saw: whether it ran (not on clouds noisier than their spacing), the share of
-// rays that decided, and whether that share says the cloud has an inside (closed).
+// spacing, and which are scattered, are not checked at all. Deterministic and independent of
+// num_threads. Returns how many normals changed side.
+// What the check saw: whether the cloud is scattered (surface noise at least 0.45 spacings),
+// whether the check ran, the share of rays that decided, and whether that share says the cloud
+// has an inside (closed).
 struct ParityOutcome {
+  bool scattered = false;
   bool checked = false;
   double decided = 0;
   bool closed = false;

@@ -506,7 +506,7 @@ EstimateInfo Estimator::Impl::estimate_tiled(const double* points, std::size_t n
 
 namespace {
 
-constexpr char kMagic[8] = {'N', 'G', 'L', 'O', 'T', 'P', 'L', '1'};
+constexpr char kMagic[8] = {'N', 'G', 'L', 'O', 'T', 'P', 'L', '2'};
 constexpr std::uint32_t kByteOrder = 0x01020304;
 
 class Writer {
@@ -596,7 +596,8 @@ std::vector<std::uint8_t> TiledPlan::to_bytes() const {
   w.put_all(d.sample_normals);
   const EstimateInfo& i = d.info;
   const NglReport& g = i.ngl;
-  for (bool b : {i.closed, i.parity_checked, g.flipped, g.parity_checked, g.closed})
+  for (bool b : {i.closed, i.parity_checked, g.flipped, g.parity_scattered, g.parity_checked,
+                 g.closed})
     w.put<std::uint8_t>(b);
   for (double v : {i.rays_decided, g.first_loss, g.last_loss, g.outward_vote, g.parity_flipped,
                    g.parity_decided, g.seconds.neighbours, g.seconds.queries, g.seconds.fit,
@@ -661,7 +662,8 @@ TiledPlan TiledPlan::from_bytes(const std::uint8_t* data, std::size_t size) {
   EstimateInfo& i = d.info;
   NglReport& g = i.ngl;
   i.tiles = tiles;
-  for (bool* b : {&i.closed, &i.parity_checked, &g.flipped, &g.parity_checked, &g.closed})
+  for (bool* b : {&i.closed, &i.parity_checked, &g.flipped, &g.parity_scattered,
+                  &g.parity_checked, &g.closed})
     *b = get_flag(r);
   for (double* v : {&i.rays_decided, &g.first_loss, &g.last_loss, &g.outward_vote,
                     &g.parity_flipped, &g.parity_decided, &g.seconds.neighbours,

@@ -99,6 +99,7 @@ py::dict info_dict(const nglo::EstimateInfo& r) {
   info["side"] = nglo::side_rule_name(r.side);
   info["closed"] = r.closed;
   info["parity_checked"] = r.parity_checked;
+  info["scattered"] = r.ngl.parity_scattered;
   info["rays_decided"] = r.rays_decided;
   info["vertical_share"] = r.vertical_share;
   info["turned"] = r.turned;

@@ -261,6 +261,9 @@ def _side_note(info: EstimateInfo, args: argparse.Namespace) -> str:
         vertical = f"{_percent(info.vertical_share)} of normals within 30 deg of vertical"
         if not info.parity_checked:
             return f"up (terrain-like, too noisy for the ray check: {vertical})"
+        if info.rays_decided >= 0.5 and info.scattered:  # an inside not trusted
+            return (f"up (terrain-like: {vertical}; {_decided(info)} but its points scatter "
+                    f"off their surfaces, as the returns of leaves do)")
         if info.rays_decided >= 0.5:  # an inside the open sky overruled
             return (f"up (terrain-like: {vertical}; {_decided(info)} but its down-facing "
                     f"normals are open to the sky)")

@@ -24,7 +24,9 @@ class EstimateInfo:
     round), ``"bulge"``
     (another open surface: normals face the side it bulges to), ``"direction"`` or
     ``"viewpoint"`` (as asked). ``closed``: the ray check found an inside (unless a
-    terrain-like cloud's down-facing normals are open to the sky); ``rays_decided``: the
+    terrain-like cloud is scattered or its down-facing normals are open to the sky);
+    ``scattered``: the points lie half a spacing or more off their surfaces (noise, the
+    returns of leaves); ``rays_decided``: the
     share of its rays whose parity decided (closed clouds >= 0.5); ``vertical_share``: normals
     within 30 degrees of the z axis; ``turned``: the share of normals that the direction,
     viewpoint, up or view rule turned round one by one. ``tiles``: the number of spatial tiles the
@@ -44,6 +46,7 @@ class EstimateInfo:
     tiles: int = 1
     largest_tile: int = 0
     tiles_turned: float = 0.0
+    scattered: bool = False
 
     @classmethod
     def from_core(cls, info: dict) -> "EstimateInfo":

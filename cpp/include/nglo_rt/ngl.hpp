@@ -52,7 +52,10 @@ struct NGLO_API NglReport {
   bool flipped = false;                  // the field's sign was reversed to face outward
   double outward_vote = 0;               // support for the chosen side, in [0, 1]
   double parity_flipped = 0;             // share of points the ray-parity check turned round
-  bool parity_checked = false;           // the check ran (not on clouds noisier than their spacing)
+  bool parity_scattered = false;         // points lie >= 0.45 spacings off their surface (16
+                                         // nearest): no point-by-point turns (ray_parity.hpp)
+  bool parity_checked = false;           // the check ran (not on scattered clouds noisier than
+                                         // their spacing)
   double parity_decided = 0;             // share of its rays whose parity decided a side
   bool closed = false;                   // enough rays decided: the cloud encloses an inside
   NglSeconds seconds;
