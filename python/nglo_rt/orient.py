@@ -25,7 +25,7 @@ class EstimateInfo:
     (another open surface: normals face the side it bulges to), ``"direction"`` or
     ``"viewpoint"`` (as asked). ``closed``: the ray check found an inside (unless a
     terrain-like cloud is scattered or its down-facing normals are open to the sky);
-    ``scattered``: the points lie half a spacing or more off their surfaces (noise, the
+    ``scattered``: the points lie 0.45 point spacings or more off their surfaces (noise, the
     returns of leaves); ``rays_decided``: the
     share of its rays whose parity decided (closed clouds >= 0.5); ``vertical_share``: normals
     within 30 degrees of the z axis; ``turned``: the share of normals that the direction,
