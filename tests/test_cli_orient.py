@@ -305,6 +305,9 @@ def test_non_finite_sensor_position_is_one_error(spy, tmp_path, capsys):
      "points scatter off their surfaces, as the returns of leaves do)"),
     (_info("bulge"), [], "bulge (open surface: faces the side it bulges to; --viewpoint gives "
                          "the most reliable side for scans)"),
+    (_info("inward", rays_decided=0.58), [], "inward (a scene seen from within, as a street or "
+     "a room without its ceiling: 58 % of rays decided, and the inside they found is open to "
+     "the sky; --viewpoint gives the most reliable side for scans)"),
     (_info("view", turned=0.023), [], "view (one open view of a scene: faces the side it was "
                                       "seen from; 2.3 % turned one by one; --viewpoint gives"),
     (_info("direction", turned=0.03), ["--orient", "up"], "up (as asked: +z; 3.0 % turned"),

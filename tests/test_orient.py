@@ -159,6 +159,43 @@ def test_auto_faces_the_ground_of_a_wood_up(crowns, per_crown, size, checked, sc
         assert (outward[:ground, 2] > 0).mean() <= 0.05  # what the outward side does to it
 
 
+def _scene_from_within(n, rng, *, ceiling_less_room):
+    """A street 20 m wide between two 15 m facades (or a 12 x 9 m room 3 m high without its
+    ceiling), as a scanner inside sees it: the points and their normals, facing into the space."""
+    size = (12.0, 9.0, 3.0) if ceiling_less_room else (40.0, 20.0, 15.0)
+    w, d, h = size
+    # (area, fixed axis, its value, normal): the floor, then the walls
+    planes = [(w * d, 2, 0.0, (0, 0, 1)), (w * h, 1, 0.0, (0, 1, 0)), (w * h, 1, d, (0, -1, 0))]
+    if ceiling_less_room:
+        planes += [(d * h, 0, 0.0, (1, 0, 0)), (d * h, 0, w, (-1, 0, 0))]
+    area = np.array([p[0] for p in planes])
+    counts = rng.multinomial(n, area / area.sum())
+    pts, normals = [], []
+    for (_, axis, value, normal), m in zip(planes, counts):
+        p = rng.uniform(0, 1, (m, 3)) * size
+        p[:, axis] = value
+        pts.append(p)
+        normals.append(np.tile(np.asarray(normal, float), (m, 1)))
+    pts = np.concatenate(pts)
+    return pts + rng.normal(0, 0.005, pts.shape), np.concatenate(normals)
+
+
+@pytest.mark.parametrize("room", [False, True])
+def test_auto_faces_a_scene_seen_from_within_inward(room):
+    # The rays from each facade cross the other, so the check finds an inside (the space
+    # between them), open to the sky; the outward side faces every normal away from it.
+    pts, truth = _scene_from_within(30_000, np.random.default_rng(11), ceiling_less_room=room)
+    for tile_points in (0, 20_000):
+        normals, info = nglo_rt.estimate(pts, refine=False, num_threads=2, return_info=True,
+                                         tile_points=tile_points)
+        assert info.side == "inward" and not info.closed and info.rays_decided >= 0.5
+        assert info.tiles == (1 if tile_points == 0 else 2)
+        assert _side(normals, truth).mean() >= 0.99
+        outward = nglo_rt.estimate(pts, orient="outward", refine=False, num_threads=2,
+                                   tile_points=tile_points)
+        assert _side(outward, truth).mean() <= 0.01
+
+
 @pytest.mark.parametrize("seed", [7, 8])
 def test_auto_faces_an_open_view_to_its_bulge(seed):
     rng = np.random.default_rng(seed)

@@ -87,12 +87,19 @@ def test_plan_pickles_and_bad_bytes_are_refused(ring):
     with pytest.raises(ValueError, match="not a tiled plan: it does not start as one"):
         plan_type.from_bytes(b"x" + blob[1:])
     # the tile order's first entry (after magic, byte order, n, seed, orient, tile_points,
-    # 3 flags, the tile count and the begin array) made a duplicate of the second
-    head = 8 + 4 + 8 + 8 + 1 + 8 + 3 + 8
+    # 4 flags, the tile count and the begin array) made a duplicate of the second
+    head = 8 + 4 + 8 + 8 + 1 + 8 + 4 + 8
     first = head + 8 + 8 * (job.tiles + 1) + 8
     broken = bytearray(blob)
     broken[first:first + 4] = broken[first + 4:first + 8]
     with pytest.raises(ValueError, match="not a permutation"):
+        plan_type.from_bytes(bytes(broken))
+    # the last two flags, sheets (an open cloud's) and inward (a scene seen from within), set
+    # together on the ring's plan (closed: neither); each alone reads as a plan of auto
+    assert blob[head - 10:head - 8] == b"\0\0"
+    broken = bytearray(blob)
+    broken[head - 10:head - 8] = b"\1\1"
+    with pytest.raises(ValueError, match="its inward rule does not match its orient"):
         plan_type.from_bytes(bytes(broken))
 
 

@@ -69,6 +69,7 @@ const char* side_rule_name(SideRule rule) {
     case SideRule::View: return "view";
     case SideRule::Direction: return "direction";
     case SideRule::Viewpoint: return "viewpoint";
+    case SideRule::Inward: return "inward";
   }
   return "?";
 }

@@ -142,7 +142,7 @@ void open_rule(const double* points, std::size_t n, const KnnIndex* index, int t
 // each tile did, and the bulge of the cloud as one part); `field` as apply_side_rule's.
 void side_rule(const double* points, std::size_t n, const KnnIndex* index, int threads,
                const EstimateOptions& options, float* normals, EstimateInfo& info,
-               const float* field, bool keeps_outward) {
+               const float* field, AutoSide auto_side) {
   info.vertical_share = vertical_share(normals, n);
   info.turned = 0;
   auto sheets = [&] {
@@ -179,8 +179,13 @@ void side_rule(const double* points, std::size_t n, const KnnIndex* index, int t
     case Orient::Auto:
       break;
   }
-  if (keeps_outward) {  // an inside, or too noisy to tell and not terrain-like: outward
+  if (auto_side == AutoSide::Outward) {  // an inside, or too noisy to tell, not terrain-like
     info.side = SideRule::Outward;
+    return;
+  }
+  if (auto_side == AutoSide::Inward) {  // an inside open to the sky: a scene seen from within
+    info.side = SideRule::Inward;
+    turn_all(normals, n);
     return;
   }
   if (field == nullptr) {
@@ -268,24 +273,33 @@ std::size_t settle_grazing(const KnnIndex& index, const std::uint32_t* ids, std:
 void apply_side_rule(const double* points, std::size_t n, const KnnIndex& index, int threads,
                      const EstimateOptions& options, float* normals, EstimateInfo& info,
                      const float* field) {
-  const bool keep = options.orient == Orient::Auto &&
-                    auto_keeps_outward(index, threads, field ? field : normals, info);
-  side_rule(points, n, &index, threads, options, normals, info, field, keep);
+  const AutoSide side = options.orient == Orient::Auto
+                            ? auto_side(index, threads, field ? field : normals, info)
+                            : AutoSide::Open;  // not used: the rule is the one asked for
+  side_rule(points, n, &index, threads, options, normals, info, field, side);
 }
 
 void apply_tiled_side_rule(const double* points, std::size_t n, const EstimateOptions& options,
-                           float* normals, EstimateInfo& info, bool keeps_outward) {
-  side_rule(points, n, nullptr, 1, options, normals, info, nullptr, keeps_outward);
+                           float* normals, EstimateInfo& info, AutoSide side) {
+  side_rule(points, n, nullptr, 1, options, normals, info, nullptr, side);
 }
 
-bool auto_keeps_outward(const KnnIndex& index, int threads, const float* field,
-                        EstimateInfo& info) {
+AutoSide auto_side(const KnnIndex& index, int threads, const float* field, EstimateInfo& info) {
   const bool terrain_like = vertical_share(field, index.size()) >= kTerrainShare;
-  if (!info.parity_checked) return !terrain_like;
-  if (info.closed && terrain_like &&
-      (info.ngl.parity_scattered || sky_share(index, threads, field) >= kSkyOpen))
+  if (!info.parity_checked) return terrain_like ? AutoSide::Open : AutoSide::Outward;
+  if (!info.closed) return AutoSide::Open;
+  if (terrain_like) {
+    if (info.ngl.parity_scattered || sky_share(index, threads, field) >= kSkyOpen) {
+      info.closed = false;
+      return AutoSide::Open;
+    }
+    return AutoSide::Outward;
+  }
+  if (sky_share(index, threads, field) >= kSkyInside) {
     info.closed = false;
-  return info.closed;
+    return AutoSide::Inward;
+  }
+  return AutoSide::Outward;
 }
 
 }  // namespace nglo::detail

@@ -12,14 +12,15 @@ namespace nglo::detail {
 // Turns normals (n x 3 unit) of points (n x 3 float64, the caller's coordinates) to the side
 // `options.orient` asks for; records the rule used in info.side, info.vertical_share and
 // info.turned. info.closed / info.parity_checked must already hold NGL's ray-check outcome.
-// Orient::Outward and closed clouds under Orient::Auto keep NGL's outward side. Direction and
-// viewpoint: the whole field is first turned so that most normals face the target, then each
-// normal facing away from it by more than kGrazing (as a cosine) is turned round; normals seen
-// at grazing angles keep the field's side, except under viewpoint, where those within
-// kGrazingBand take the side of their clearly seen neighbours (settle_grazing). Under these
-// rules and for open clouds under Orient::Auto the field is first made consistent across each
-// connected sheet (sheets.hpp; `index` holds the points, any scale); then an open terrain-like
-// cloud faces up, and any other open cloud the side it bulges to (see face_bulge in orient.cpp).
+// Orient::Outward and closed clouds under Orient::Auto keep NGL's outward side (a scene seen
+// from within turns it round: auto_side). Direction and viewpoint: the whole field is first
+// turned so that most normals face the target, then each normal facing away from it by more
+// than kGrazing (as a cosine) is turned round; normals seen at grazing angles keep the field's
+// side, except under viewpoint, where those within kGrazingBand take the side of their clearly
+// seen neighbours (settle_grazing). Under these rules and for open clouds under Orient::Auto
+// the field is first made consistent across each connected sheet (sheets.hpp; `index` holds
+// the points, any scale); then an open terrain-like cloud faces up, and any other open cloud
+// the side it bulges to (see face_bulge in orient.cpp).
 // When `field` is given (n x 3, NGL's normals, whose sides refined `normals` were given), Auto
 // decides an open cloud's rule on it and carries its turns over to `normals` point by point; the
 // up and view rules' per-point facing then runs on `normals` (info.turned counts both passes).
@@ -27,31 +28,37 @@ void apply_side_rule(const double* points, std::size_t n, const KnnIndex& index,
                      const EstimateOptions& options, float* normals, EstimateInfo& info,
                      const float* field = nullptr);
 
+// What Auto does with NGL's outward side (auto_side below).
+enum class AutoSide { Outward, Inward, Open };
+
 // The side rule of a tiled cloud, on the whole cloud once its tiles' sides agree (each tile's
 // sheets already made consistent where the rule asks for it, estimator.cpp): the rules of
 // apply_side_rule (the same constants) without the sheet pass, with info.closed and
-// info.parity_checked from the whole-cloud sample and, under Auto, `keeps_outward` from
-// auto_keeps_outward on the sample. The bulge rule treats the cloud as one part (turned as a
-// whole if it bulges the other way); the single-view rule follows in estimator.cpp (its layer
-// test on the whole-cloud sample).
-// Needs O(1) memory beyond the normals.
+// info.parity_checked from the whole-cloud sample and, under Auto, `side` from auto_side on the
+// sample. The bulge rule treats the cloud as one part (turned as a whole if it bulges the other
+// way); the single-view rule follows in estimator.cpp (its layer test on the whole-cloud
+// sample). Needs O(1) memory beyond the normals.
 void apply_tiled_side_rule(const double* points, std::size_t n, const EstimateOptions& options,
-                           float* normals, EstimateInfo& info, bool keeps_outward);
+                           float* normals, EstimateInfo& info, AutoSide side);
 
 // The share of normals (n x 3 unit) within 30 degrees of the z axis.
 double vertical_share(const float* normals, std::size_t n);
 
-// Whether Auto keeps NGL's outward side, judged on NGL's outward normals `field` (n x 3, the
-// index's points in order). A cloud too noisy for the ray check keeps it unless it is
+// What Auto does with NGL's outward side, judged on NGL's outward normals `field` (n x 3, the
+// index's points in order): keep it (Outward), turn it round (Inward) or take the open rules
+// (Open). A cloud too noisy for the ray check keeps it unless it is
 // terrain-like (kTerrainShare of the field within 30 deg of the z axis): aerial LiDAR over woods,
 // whose leaves make it noisy, would have its ground turned to face down by NGL's outward vote.
 // A terrain-like cloud the ray check found closed keeps it unless its points are scattered
 // (info.ngl.parity_scattered: parity means little through the volumes of returns that crowns
 // leave, and flat closed shapes are clean, at most 0.43 spacings) or kSkyOpen of its clearly
 // down-facing normals are open to the sky (open_sky.hpp): the crowns of a wood over its ground
-// read as a lid; then info.closed is cleared. Otherwise an inside keeps the outward side.
-bool auto_keeps_outward(const KnnIndex& index, int threads, const float* field,
-                        EstimateInfo& info);
+// read as a lid; then info.closed is cleared. Any other cloud the check found closed is
+// turned round when kSkyInside of its clearly down-facing normals are open to the sky: what
+// the rays found enclosed is open above, the free space of a scene seen from within (a street
+// between its facades, a room without its ceiling), which its normals face; info.closed is
+// cleared. Otherwise an inside keeps the outward side.
+AutoSide auto_side(const KnnIndex& index, int threads, const float* field, EstimateInfo& info);
 
 // After the bulge rule (info.side == Bulge): when the cloud is a single view along the mean of its
 // n normals (single_view.hpp; `layers` indexes the cloud's points or a uniform sample of them,
@@ -107,5 +114,10 @@ constexpr double kViewLike = 0.3;
 // most 0.38 (a sparse stripe's bottom points whose columns hold no top point), and none of them
 // is terrain-like.
 constexpr double kSkyOpen = 0.4;
+// Auto: any other cloud the ray check found closed faces its inside when at least this share of
+// its clearly down-facing normals are open to the sky. A street between two facades and a room
+// without its ceiling: 0.94 and 0.93; the closed benchmark clouds at most 0.38, the scan
+// benchmark's merged scans at most 0.08.
+constexpr double kSkyInside = 0.7;
 
 }  // namespace nglo::detail

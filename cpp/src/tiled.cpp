@@ -64,6 +64,7 @@ struct TiledPlan::Data {
   // and ray check) says whether there is one and which side of each group of tiles faces out.
   bool inside_rule = false;
   bool sheets = false;  // each tile makes its sheets consistent
+  bool inward = false;  // Auto: the cloud is a scene seen from within (orient.hpp, auto_side)
   detail::TilePlan tiles;
   std::vector<double> margin;               // per tile
   std::vector<std::uint32_t> sample;        // the whole-cloud sample, ascending
@@ -147,7 +148,8 @@ TiledPlan Estimator::Impl::plan_tiles(const double* points, std::size_t n,
   const std::size_t ns = sample.size();
   d.sample_normals.resize(d.inside_rule ? 3 * ns : 0);
   std::vector<float> reach(ns);  // distance to the full cloud's kMarginNeighbours-th neighbour
-  bool auto_outward = true;      // Auto keeps NGL's outward side (decided on the sample)
+  // What Auto does with NGL's outward side (decided on the sample).
+  detail::AutoSide auto_side = detail::AutoSide::Outward;
   {
     std::vector<double> xs(3 * ns);
     for (std::size_t j = 0; j < ns; ++j)
@@ -171,7 +173,7 @@ TiledPlan Estimator::Impl::plan_tiles(const double* points, std::size_t n,
       info.parity_checked = info.ngl.parity_checked;
       info.rays_decided = info.ngl.parity_decided;
       if (o.orient == Orient::Auto)
-        auto_outward = detail::auto_keeps_outward(index, threads, d.sample_normals.data(), info);
+        auto_side = detail::auto_side(index, threads, d.sample_normals.data(), info);
     }
   }
   // Each tile's margin: from the sample points it owns (sparser regions get wider margins).
@@ -198,7 +200,8 @@ TiledPlan Estimator::Impl::plan_tiles(const double* points, std::size_t n,
   // Under direction and viewpoint rules, and for open clouds under Auto, each tile's sheets are
   // made consistent (the whole cloud's sheet pass, tile by tile; the tiles then agree).
   d.sheets = o.orient == Orient::Direction || o.orient == Orient::Viewpoint ||
-             (o.orient == Orient::Auto && !auto_outward);
+             (o.orient == Orient::Auto && auto_side == detail::AutoSide::Open);
+  d.inward = o.orient == Orient::Auto && auto_side == detail::AutoSide::Inward;
   info.seconds.index = clock.lap();
   return detail::TiledPlanAccess::make(std::move(data));
 }
@@ -341,7 +344,10 @@ class Collector {
     info.largest_tile = largest_tile_;
     info.tiles_turned = double(turned) / double(n);
     info.sheet_turned = p.sheets ? double(sheet_turned_) / double(tile_points_total_) : 0.0;
-    detail::apply_tiled_side_rule(points_, n, o, normals_, info, !p.sheets);
+    const detail::AutoSide side = p.inward   ? detail::AutoSide::Inward
+                                  : p.sheets ? detail::AutoSide::Open
+                                             : detail::AutoSide::Outward;
+    detail::apply_tiled_side_rule(points_, n, o, normals_, info, side);
     if (o.orient == Orient::Viewpoint) {  // grazing normals, tile by tile with their margins
       std::size_t settled = 0;
       std::vector<std::uint32_t> rows, margin, owner;
@@ -582,7 +588,7 @@ std::vector<std::uint8_t> TiledPlan::to_bytes() const {
   w.put<std::uint64_t>(d.seed);
   w.put<std::uint8_t>(static_cast<std::uint8_t>(d.orient));
   w.put<std::uint64_t>(d.tile_points);
-  for (bool b : {d.refine, d.inside_rule, d.sheets}) w.put<std::uint8_t>(b);
+  for (bool b : {d.refine, d.inside_rule, d.sheets, d.inward}) w.put<std::uint8_t>(b);
   const std::uint64_t tiles = d.n ? d.tiles.count() : 0;
   w.put(tiles);
   std::vector<std::uint64_t> begin(d.tiles.begin.begin(), d.tiles.begin.end());
@@ -625,6 +631,9 @@ TiledPlan TiledPlan::from_bytes(const std::uint8_t* data, std::size_t size) {
   d.refine = get_flag(r);
   d.inside_rule = get_flag(r);
   d.sheets = get_flag(r);
+  d.inward = get_flag(r);
+  if (d.inward && (d.orient != Orient::Auto || d.sheets))
+    Reader::bad("its inward rule does not match its orient");
   if (d.inside_rule != (d.orient == Orient::Auto || d.orient == Orient::Outward))
     Reader::bad("its inside rule does not match its orient");
   const auto tiles = r.get<std::uint64_t>();

@@ -268,6 +268,9 @@ def _side_note(info: EstimateInfo, args: argparse.Namespace) -> str:
             return (f"up (terrain-like: {vertical}; {_decided(info)} but its down-facing "
                     f"normals are open to the sky)")
         return f"up (open terrain-like sheet: {vertical})"
+    if info.side == "inward":
+        return (f"inward (a scene seen from within, as a street or a room without its ceiling: "
+                f"{_decided(info)}, and the inside they found is open to the sky; {SCANS})")
     if info.side == "bulge":
         return f"bulge (open surface: faces the side it bulges to; {SCANS})"
     if info.side == "view":

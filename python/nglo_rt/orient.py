@@ -17,14 +17,16 @@ class EstimateInfo:
     """What one :func:`estimate` call decided about the side of its normals.
 
     ``side`` is the rule that was applied: ``"outward"`` (a closed surface, or one too noisy for
-    the ray check to tell that is not terrain-like: normals face away from the inside), ``"up"``
+    the ray check to tell that is not terrain-like: normals face away from the inside),
+    ``"inward"`` (a scene seen from within, a street or a room without its ceiling: the inside
+    the ray check found is open to the sky, and normals face into it), ``"up"``
     (an open, terrain-like sheet: normals face +z), ``"view"`` (one open view of a scene, as a
     range image: a single layer of surface along its mean normal; the side it bulges to is taken
     as the side it was seen from, and every normal facing away from that direction is turned
     round), ``"bulge"``
     (another open surface: normals face the side it bulges to), ``"direction"`` or
-    ``"viewpoint"`` (as asked). ``closed``: the ray check found an inside (unless a
-    terrain-like cloud is scattered or its down-facing normals are open to the sky);
+    ``"viewpoint"`` (as asked). ``closed``: the ray check found an inside (unless that inside
+    is open to the sky, or the cloud is terrain-like and scattered);
     ``scattered``: the points lie half a spacing or more off their surfaces (noise, the
     returns of leaves); ``rays_decided``: the
     share of its rays whose parity decided (closed clouds >= 0.5); ``vertical_share``: normals

@@ -58,6 +58,8 @@ enum class SideRule {
   View,       // one open view of an object (a range image): every normal towards the viewer
   Direction,  // as asked
   Viewpoint,  // as asked
+  Inward,     // a scene seen from within (a street, a room without its ceiling): the inside the
+              // ray check found is open to the sky; normals face into it
 };
 
 // Wall-clock seconds of the pipeline's stages besides NGL's (EstimateInfo::ngl.seconds).

@@ -86,9 +86,10 @@ NGLO_API void nglo_estimator_destroy(nglo_estimator* estimator);
 
 /* How the side of the normals is chosen (Python's orient=/viewpoint=). */
 typedef enum nglo_orient {
-  NGLO_ORIENT_AUTO = 0,      /* closed clouds outward; open terrain-like sheets up (+z); other
-                                open surfaces towards the side they bulge to, and single views
-                                (one layer of surface) each normal towards the viewer */
+  NGLO_ORIENT_AUTO = 0,      /* closed clouds outward, scenes seen from within (an inside
+                                open to the sky) inward; open terrain-like sheets up (+z);
+                                other open surfaces towards the side they bulge to, and single
+                                views (one layer of surface) each normal towards the viewer */
   NGLO_ORIENT_OUTWARD = 1,   /* closed surfaces: away from the inside */
   NGLO_ORIENT_DIRECTION = 2, /* towards direction[] (up: 0, 0, 1) */
   NGLO_ORIENT_VIEWPOINT = 3  /* towards the sensor: viewpoints (1 or n positions, x y z) */
@@ -128,7 +129,8 @@ NGLO_API void(nglo_estimate_options_init)(nglo_estimate_options* options);
 
 /* What the side rule decided for one call. */
 typedef struct nglo_estimate_info {
-  const char* side;    /* "outward", "up", "view", "bulge", "direction" or "viewpoint" */
+  const char* side;    /* "outward", "inward", "up", "view", "bulge", "direction" or
+                          "viewpoint" */
   int closed;          /* 1 if the ray check found an inside (see EstimateInfo::closed) */
   double rays_decided; /* share of the ray check's rays that decided a side */
   double turned;       /* share of normals the side rule turned round one by one */
