@@ -295,7 +295,10 @@ AutoSide auto_side(const KnnIndex& index, int threads, const float* field, Estim
     }
     return AutoSide::Outward;
   }
-  if (sky_share(index, threads, field) >= kSkyInside) {
+  const double h = point_spacing(index, threads);
+  const SkyOpen sky = sky_open_points(index, h, field);
+  if (!sky.points.empty() && double(sky.points.size()) >= kSkyInside * double(sky.down) &&
+      enclosed_share(index, h, sky.points) >= kEnclosedInside) {
     info.closed = false;
     return AutoSide::Inward;
   }

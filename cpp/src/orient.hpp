@@ -119,5 +119,8 @@ constexpr double kSkyOpen = 0.4;
 // without its ceiling: 0.94 and 0.93; the closed benchmark clouds at most 0.38, the scan
 // benchmark's merged scans at most 0.08.
 constexpr double kSkyInside = 0.7;
+// ... and at least this share of those open to the sky lie inside its walls (open_sky.hpp,
+// enclosed_share): the floor of the scene, not the ground around a roofless building.
+constexpr double kEnclosedInside = 0.5;
 
 }  // namespace nglo::detail
