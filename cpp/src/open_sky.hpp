@@ -74,11 +74,18 @@ inline double enclosed_share(const KnnIndex& index, double spacing,
   const double* p = index.centred_points();
   double lo[3] = {p[0], p[1], p[2]}, hi[3] = {p[0], p[1], p[2]};
   for (std::size_t i = 0; i < n; ++i)
-    for (int d = 0; d < 3; ++d) lo[d] = std::min(lo[d], p[3 * i + d]), hi[d] = std::max(hi[d], p[3 * i + d]);
+    for (int d = 0; d < 3; ++d) {
+      lo[d] = std::min(lo[d], p[3 * i + d]);
+      hi[d] = std::max(hi[d], p[3 * i + d]);
+    }
   std::int64_t dim[3];
   for (int d = 0; d < 3; ++d) dim[d] = std::int64_t(std::floor((hi[d] - lo[d]) / cell)) + 1;
-  auto cell_of = [&](const double* q, int d) { return std::int64_t(std::floor((q[d] - lo[d]) / cell)); };
-  auto key = [&](std::int64_t x, std::int64_t y, std::int64_t z) { return (x * dim[1] + y) * dim[2] + z; };
+  auto cell_of = [&](const double* q, int d) {
+    return std::int64_t(std::floor((q[d] - lo[d]) / cell));
+  };
+  auto key = [&](std::int64_t x, std::int64_t y, std::int64_t z) {
+    return (x * dim[1] + y) * dim[2] + z;
+  };
   std::vector<std::int64_t> occupied(n);
   for (std::size_t i = 0; i < n; ++i)
     occupied[i] = key(cell_of(p + 3 * i, 0), cell_of(p + 3 * i, 1), cell_of(p + 3 * i, 2));
@@ -93,20 +100,18 @@ inline double enclosed_share(const KnnIndex& index, double spacing,
     const double* q = p + 3 * points[s];
     const std::int64_t c[3] = {cell_of(q, 0), cell_of(q, 1),
                                std::min(cell_of(q, 2) + kEnclosureLift, dim[2] - 1)};
-    bool odd = false;
-    for (int axis = 0; axis < 2 && !odd; ++axis)
-      for (int dir : {1, -1}) {
-        std::int64_t x[3] = {c[0], c[1], c[2]};
-        bool inside = filled(x[0], x[1], x[2]);
-        int runs = 0;
-        for (x[axis] += dir; x[axis] >= 0 && x[axis] < dim[axis]; x[axis] += dir) {
-          const bool f = filled(x[0], x[1], x[2]);
-          runs += f && !inside;
-          inside = f;
-        }
-        if (runs % 2 == 1) { odd = true; break; }
+    auto odd_runs = [&](int axis, int dir) {  // along x (axis 0) or y (1), either way
+      std::int64_t x[3] = {c[0], c[1], c[2]};
+      bool inside = filled(x[0], x[1], x[2]);
+      int runs = 0;
+      for (x[axis] += dir; x[axis] >= 0 && x[axis] < dim[axis]; x[axis] += dir) {
+        const bool f = filled(x[0], x[1], x[2]);
+        runs += f && !inside;
+        inside = f;
       }
-    enclosed += odd;
+      return runs % 2 == 1;
+    };
+    enclosed += odd_runs(0, 1) || odd_runs(0, -1) || odd_runs(1, 1) || odd_runs(1, -1);
   }
   return double(enclosed) / double(cast);
 }
